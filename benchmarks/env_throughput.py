@@ -1,0 +1,77 @@
+"""Env throughput: random-policy env steps/s, simulated seconds per wall second and reset time.
+
+    python benchmarks/env_throughput.py [--episodes 200] [--hw-steps 300]
+
+Measures, in one run on one machine, ``UnsignalisedIntersection-v0`` on each available backend and
+highway-env's stock ``intersection-v0``, then prints the ratios (this machine is shared and noisy: compare the
+ratios, not absolute numbers across runs). Single process, seeded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import intersection_gym  # noqa: F401 - registers the env
+
+
+def measure(env: gym.Env, decision_period: float, max_steps: int, max_episodes: int, seed: int = 0) -> dict:
+    """Run a seeded random policy; time resets and steps separately."""
+    env.action_space.seed(seed)
+    steps, step_time, reset_times, episodes = 0, 0.0, [], 0
+    while steps < max_steps and episodes < max_episodes:
+        t0 = time.perf_counter()
+        env.reset(seed=seed + episodes)
+        reset_times.append(time.perf_counter() - t0)
+        episodes += 1
+        done = False
+        while not done:
+            action = env.action_space.sample()
+            t0 = time.perf_counter()
+            _, _, terminated, truncated, _ = env.step(action)
+            step_time += time.perf_counter() - t0
+            steps += 1
+            done = terminated or truncated
+    total = step_time + sum(reset_times)
+    return {
+        "episodes": episodes, "steps": steps, "steps_per_s": steps / step_time,
+        "steps_per_s_with_resets": steps / total, "sim_s_per_wall_s": steps * decision_period / total,
+        "reset_ms_median": 1000 * statistics.median(reset_times),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--episodes", type=int, default=200, help="episodes for our env (default 200)")
+    parser.add_argument("--hw-steps", type=int, default=300, help="steps of stock intersection-v0 (default 300)")
+    args = parser.parse_args()
+
+    rows = {}
+    env = gym.make("UnsignalisedIntersection-v0")
+    period = env.unwrapped.config.simulation.decision_period
+    rows["ours: sumo (libsumo)"] = measure(env, period, max_steps=10**9, max_episodes=args.episodes)
+    env.close()
+
+    import highway_env  # noqa: F401 - registers intersection-v0
+
+    stock = gym.make("intersection-v0")
+    stock_period = 1.0 / stock.unwrapped.config["policy_frequency"]
+    rows["highway-env intersection-v0"] = measure(stock, stock_period, max_steps=args.hw_steps, max_episodes=10**9)
+    stock.close()
+
+    print(f"{'env':<30}{'steps/s':>10}{'w/ resets':>11}{'sim s/s':>10}{'reset ms':>10}{'steps':>8}")
+    for name, r in rows.items():
+        print(f"{name:<30}{r['steps_per_s']:>10.0f}{r['steps_per_s_with_resets']:>11.0f}"
+              f"{r['sim_s_per_wall_s']:>10.0f}{r['reset_ms_median']:>10.2f}{r['steps']:>8}")
+    ours, stock_row = rows["ours: sumo (libsumo)"], rows["highway-env intersection-v0"]
+    print(f"ratio sumo / intersection-v0: steps/s x{ours['steps_per_s'] / stock_row['steps_per_s']:.0f}, "
+          f"simulated s per wall s x{ours['sim_s_per_wall_s'] / stock_row['sim_s_per_wall_s']:.0f}")
+    print(f"(numpy {np.__version__}; decision period ours {period} s, intersection-v0 {stock_period} s)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,37 @@
+"""The contract every simulator backend fulfils: scenario in, world snapshots out."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+from intersection_gym.config import IntersectionConfig
+from intersection_gym.geometry import IntersectionGeometry
+from intersection_gym.snapshot import WorldSnapshot
+
+
+class BackendError(RuntimeError):
+    """The simulator failed or cannot do what was asked."""
+
+
+class Backend(ABC):
+    """A simulator behind the env. The env calls ``reset`` once per episode, then ``step`` once per decision.
+
+    :ivar geometry: the intersection's dimensions, fixed for the backend's lifetime.
+    """
+
+    geometry: IntersectionGeometry
+
+    @abstractmethod
+    def reset(self, config: IntersectionConfig, seed: int, route: str) -> WorldSnapshot:
+        """Start an episode of ``config`` whose randomness is fixed by ``seed``, the ego on ``route``; return the
+        first snapshot (time 0, the ego just inserted)."""
+
+    @abstractmethod
+    def step(self, acceleration: float | None) -> WorldSnapshot:
+        """Advance one decision period with the ego commanded to ``acceleration`` (m/s^2, applied within its
+        physical limits), or driven by the simulator's own driver model when ``None``. Stops early at a
+        collision or arrival of the ego."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release the simulator. Safe to call twice."""

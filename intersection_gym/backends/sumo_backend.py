@@ -1,0 +1,232 @@
+"""The SUMO backend, driven in-process through ``libsumo``.
+
+``libsumo`` holds ONE simulation per process: a second ``start`` silently replaces the first. This module
+therefore keeps a process-wide claim; constructing a second live :class:`SumoBackend` in the same process raises
+:class:`LibsumoInUseError` (the env then falls back to a worker process, see ``simulation.isolation``).
+
+Per episode: ``load()`` the network and route file with the episode's seed (milliseconds, unlike a fresh
+``start``), run ``traffic.warmup`` seconds of background traffic, insert the ego at the start of the south arm,
+then advance ``decision_period / step_length`` simulator steps per decision. Collisions are SUMO's own
+(``--collision.check-junctions``, contact at zero gap, ``warn`` so the ego's final pose remains).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import tempfile
+from importlib import resources
+from pathlib import Path
+from xml.etree import ElementTree
+
+import libsumo
+import numpy as np
+
+from intersection_gym.backends.base import Backend, BackendError
+from intersection_gym.backends.sumo_demand import EGO_TYPE, ego_route_id, write_routes
+from intersection_gym.config import IntersectionConfig
+from intersection_gym.geometry import EGO_ENTRY_ARM, EGO_EXIT_ARM, IntersectionGeometry
+from intersection_gym.snapshot import EgoState, Vehicles, WorldSnapshot
+
+EGO_ID = "ego"
+# setSpeedMode bits: 1 safe speed, 2 max accel, 4 max decel, 8 right of way, 16 red light, 32 disregard right of
+# way inside the junction. 2+4+32: keep the physical limits, drop every safety and right-of-way check.
+AGENT_SPEED_MODE = 38
+MAX_INSERTION_WAIT = 60.0  # s of simulated time to wait for a free spot to insert the ego
+_VARIABLES = [libsumo.VAR_POSITION, libsumo.VAR_ANGLE, libsumo.VAR_SPEED, libsumo.VAR_ACCELERATION,
+              libsumo.VAR_SIGNALS, libsumo.VAR_LENGTH, libsumo.VAR_WIDTH]
+# SSM device values readable over TraCI: the extreme of each measure over the episode so far; before any
+# conflict is logged SUMO returns "" (reported as inf for TTC/PET, 0 for DRAC).
+_SSM_MEASURES = {"minTTC": math.inf, "maxDRAC": 0.0, "minPET": math.inf}
+
+_claim: tuple[int, int] | None = None  # (pid, id(backend)) of the backend that owns this process's libsumo
+
+
+class LibsumoInUseError(BackendError):
+    """This process's single libsumo simulation already belongs to another live env."""
+
+
+def network_path(junction_type: str) -> Path:
+    """The shipped ``.net.xml`` for a junction type (see ``intersection_gym.networks.build_networks``)."""
+    path = Path(str(resources.files("intersection_gym.networks") / f"intersection_{junction_type}.net.xml"))
+    if not path.is_file():
+        raise BackendError(f"network file for junction_type={junction_type!r} missing at {path}")
+    return path
+
+
+def network_geometry(junction_type: str) -> IntersectionGeometry:
+    """Dimensions of a shipped network, read from its XML (the junction box from the centre node's shape)."""
+    root = ElementTree.parse(network_path(junction_type)).getroot()
+    centre = root.find("junction[@id='centre']")
+    points = np.array([p.split(",") for p in centre.get("shape").split()], dtype=float)
+    lane = root.find("edge[@id='south_in']/lane")
+    return IntersectionGeometry(arm_length=float(np.abs(points).max() + float(lane.get("length"))),
+                                lane_width=float(lane.get("width", 3.2)),
+                                junction_half_size=float(np.abs(points).max()))
+
+
+def _heading(sumo_angle_deg: float) -> float:
+    """SUMO angle (degrees clockwise from north) -> radians counter-clockwise from east."""
+    return math.radians(90.0 - sumo_angle_deg)
+
+
+class SumoBackend(Backend):
+    """One SUMO simulation in this process. See the module docstring for the episode protocol."""
+
+    def __init__(self, config: IntersectionConfig) -> None:
+        global _claim
+        if _claim is not None and _claim[0] == os.getpid():
+            raise LibsumoInUseError(
+                "libsumo runs one simulation per process and another SUMO-backed env in this process holds it; "
+                "close that env first, or create this one with simulation.isolation='subprocess' (or 'auto')"
+            )
+        _claim = (os.getpid(), id(self))
+        self._workdir = Path(tempfile.mkdtemp(prefix="intersection_gym_sumo_"))
+        self._routes_file = self._workdir / "scenario.rou.xml"
+        self._routes_for: dict | None = None
+        self._started = False
+        self.config = config
+        self.geometry = network_geometry(config.scenario.junction_type)
+        self._route = "straight"
+        self._route_length = 0.0
+        self._t_insert = 0.0
+        self._last_ego: EgoState | None = None
+        self._last_ssm: dict[str, float] = {}
+
+    # -- episode protocol -------------------------------------------------------------------------------------
+    def reset(self, config: IntersectionConfig, seed: int, route: str) -> WorldSnapshot:
+        self.config, self._route = config, route
+        self._load(seed)
+        sim = config.simulation
+        for _ in range(int(round(config.traffic.warmup / sim.step_length))):
+            libsumo.simulationStep()
+        self._insert_ego()
+        return self._snapshot(crashed=False, arrived=False, collision_with=None)
+
+    def step(self, acceleration: float | None) -> WorldSnapshot:
+        dt = self.config.simulation.step_length
+        crashed, arrived, other = False, False, None
+        for _ in range(self.config.substeps):
+            if acceleration is not None:
+                speed = libsumo.vehicle.getSpeed(EGO_ID)
+                libsumo.vehicle.setSpeed(EGO_ID, min(max(speed + acceleration * dt, 0.0), self.config.ego.max_speed))
+            libsumo.simulationStep()
+            for vehicle in libsumo.simulation.getDepartedIDList():
+                libsumo.vehicle.subscribe(vehicle, _VARIABLES)
+            for collision in libsumo.simulation.getCollisions():
+                if EGO_ID in (collision.collider, collision.victim):
+                    crashed = True
+                    other = collision.victim if collision.collider == EGO_ID else collision.collider
+            arrived = EGO_ID in libsumo.simulation.getArrivedIDList()
+            if crashed or arrived:
+                break
+        return self._snapshot(crashed=crashed, arrived=arrived, collision_with=other)
+
+    def close(self) -> None:
+        global _claim
+        if self._started:
+            libsumo.close()
+            self._started = False
+        if _claim == (os.getpid(), id(self)):
+            _claim = None
+        shutil.rmtree(self._workdir, ignore_errors=True)
+
+    # -- internals --------------------------------------------------------------------------------------------
+    def _load(self, seed: int) -> None:
+        config = self.config
+        demand = {"traffic": config.to_dict()["traffic"], "ego": config.to_dict()["ego"]}
+        if demand != self._routes_for:
+            write_routes(config, self._routes_file)
+            self._routes_for = demand
+        args = [
+            "-n", str(network_path(config.scenario.junction_type)), "-r", str(self._routes_file),
+            "--step-length", str(config.simulation.step_length), "--seed", str(seed),
+            "--collision.check-junctions", "true", "--collision.action", "warn", "--collision.mingap-factor", "0",
+            "--time-to-teleport", "-1", "--no-step-log", "true", "--no-warnings", "true",
+            "--duration-log.disable", "true", "--default.action-step-length", str(config.simulation.step_length),
+        ]
+        if config.simulation.ssm:
+            args += ["--device.ssm.explicit", EGO_ID, "--device.ssm.measures", "TTC DRAC PET",
+                     "--device.ssm.file", str(self._workdir / "ssm.xml")]
+        try:
+            if self._started:
+                libsumo.load(args)
+            else:
+                libsumo.start(["sumo", *args])
+                self._started = True
+        except libsumo.TraCIException as error:
+            raise BackendError(f"SUMO could not load the scenario (seed={seed}): {error}") from error
+
+    def _insert_ego(self) -> None:
+        config = self.config
+        libsumo.vehicle.add(EGO_ID, ego_route_id(self._route), typeID=EGO_TYPE, departLane="first",
+                            departPos="base", departSpeed=f"{config.ego.initial_speed}",
+                            arrivalPos=f"{config.scenario.exit_length}")
+        if config.ego.control == "agent":
+            libsumo.vehicle.setSpeedMode(EGO_ID, AGENT_SPEED_MODE)
+        waited = 0.0
+        while EGO_ID not in libsumo.simulation.getDepartedIDList():
+            if waited > MAX_INSERTION_WAIT:
+                raise BackendError(f"the ego could not be inserted within {MAX_INSERTION_WAIT} s: its arm is jammed")
+            libsumo.simulationStep()
+            waited += config.simulation.step_length
+        depart_pos = libsumo.vehicle.getLanePosition(EGO_ID)
+        self._route_length = libsumo.simulation.getDistanceRoad(
+            f"{EGO_ENTRY_ARM}_in", depart_pos, f"{EGO_EXIT_ARM[self._route]}_out", config.scenario.exit_length, True)
+        self._t_insert = libsumo.simulation.getTime()
+        # One subscription per vehicle (new ones as they depart): a third of the cost of a context subscription.
+        for vehicle in libsumo.vehicle.getIDList():
+            libsumo.vehicle.subscribe(vehicle, _VARIABLES)
+        libsumo.vehicle.subscribe(EGO_ID, [*_VARIABLES, libsumo.VAR_DISTANCE])
+        self._last_ego = None
+
+    def _snapshot(self, crashed: bool, arrived: bool, collision_with: str | None) -> WorldSnapshot:
+        time = libsumo.simulation.getTime() - self._t_insert
+        others = libsumo.vehicle.getAllSubscriptionResults()
+        ego_values = others.pop(EGO_ID, None)
+        if ego_values:
+            ego = self._ego_state(ego_values)
+        else:  # the ego has arrived and left the simulation: keep its last pose at the end of the route
+            ego = self._last_ego
+            ego.route_progress = ego.route_length
+            others = {}
+        self._last_ego = ego
+        ssm = {}
+        if self.config.simulation.ssm:
+            ssm = self._ssm() if ego_values else self._last_ssm
+            self._last_ssm = ssm
+        return WorldSnapshot(time=time, ego=ego, vehicles=_vehicles(others), crashed=crashed, arrived=arrived,
+                             collision_with=collision_with, ssm=ssm)
+
+    def _ssm(self) -> dict[str, float]:
+        values = {}
+        for measure, missing in _SSM_MEASURES.items():
+            text = libsumo.vehicle.getParameter(EGO_ID, f"device.ssm.{measure}")
+            values[measure] = float(text) if text not in ("", "NA") else missing
+        return values
+
+    def _ego_state(self, values: dict) -> EgoState:
+        heading = _heading(values[libsumo.VAR_ANGLE])
+        length = values[libsumo.VAR_LENGTH]
+        front = np.asarray(values[libsumo.VAR_POSITION], dtype=np.float64)
+        centre = front - 0.5 * length * np.array([math.cos(heading), math.sin(heading)])
+        return EgoState(position=centre, heading=heading, speed=values[libsumo.VAR_SPEED],
+                        acceleration=values[libsumo.VAR_ACCELERATION], length=length, width=values[libsumo.VAR_WIDTH],
+                        route=self._route, route_progress=values[libsumo.VAR_DISTANCE],
+                        route_length=self._route_length)
+
+
+def _vehicles(results: dict[str, dict]) -> Vehicles:
+    if not results:
+        return Vehicles.empty()
+    ids = sorted(results)
+    P, A, S, ACC, SIG, L, W = _VARIABLES
+    table = np.array([(*r[P], r[A], r[S], r[ACC], r[SIG], r[L], r[W]) for r in map(results.__getitem__, ids)])
+    headings = np.radians(90.0 - table[:, 2])
+    lengths = table[:, 6]
+    centres = table[:, :2] - 0.5 * lengths[:, None] * np.stack([np.cos(headings), np.sin(headings)], axis=-1)
+    signals = table[:, 5].astype(np.int64)
+    turn = ((signals & 2) > 0).astype(np.int8) - (signals & 1).astype(np.int8)  # bit 1 left blinker, bit 0 right
+    return Vehicles(ids=ids, positions=centres, headings=headings, speeds=table[:, 3], accelerations=table[:, 4],
+                    lengths=lengths, widths=table[:, 7], turn_signals=turn)

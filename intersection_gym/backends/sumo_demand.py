@@ -1,0 +1,68 @@
+"""Writes the SUMO route file of a scenario: vehicle types, the ego's three routes and the background flows."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from intersection_gym.config import ROUTES, IntersectionConfig
+from intersection_gym.geometry import ARM_DIRECTIONS, EGO_ENTRY_ARM, EGO_EXIT_ARM
+
+EGO_TYPE = "ego"
+BACKGROUND_TYPE = "background"
+
+
+def exit_arm(entry_arm: str, manoeuvre: str) -> str:
+    """The arm a vehicle entering from ``entry_arm`` leaves by after turning ``manoeuvre`` (right-hand traffic)."""
+    dx, dy = ARM_DIRECTIONS[entry_arm]
+    travel = np.array([-dx, -dy])  # driving towards the centre
+    left = np.array([-travel[1], travel[0]])
+    target = {"straight": travel, "left": left, "right": -left}[manoeuvre]
+    return next(arm for arm, d in ARM_DIRECTIONS.items() if np.allclose(d, target))
+
+
+def ego_route_id(route: str) -> str:
+    return f"ego_{route}"
+
+
+def routes_xml(config: IntersectionConfig) -> str:
+    """The route file's text for ``config``'s traffic and ego sections."""
+    traffic, ego = config.traffic, config.ego
+    shares = np.array([traffic.turning[m] for m in ROUTES], dtype=float)
+    shares = shares / shares.sum()
+    lines = [
+        "<routes>",
+        f'  <vType id="{BACKGROUND_TYPE}" accel="{traffic.accel}" decel="{traffic.decel}" sigma="{traffic.sigma}" '
+        f'tau="{traffic.tau}" minGap="{traffic.min_gap}" maxSpeed="{traffic.max_speed}" '
+        f'speedFactor="normc(1,{traffic.speed_factor_std},0.2,2)" color="0.2,0.4,0.9"/>',
+        f'  <vType id="{EGO_TYPE}" accel="{ego.max_accel}" decel="{ego.max_decel}" '
+        f'emergencyDecel="{max(9.0, ego.max_decel)}" sigma="0" tau="1.0" length="{ego.length}" width="{ego.width}" '
+        f'maxSpeed="{ego.max_speed}" speedFactor="1" color="0.9,0.1,0.1"/>',
+    ]
+    for route in ROUTES:
+        edges = f"{EGO_ENTRY_ARM}_in {EGO_EXIT_ARM[route]}_out"
+        lines.append(f"  <route id={quoteattr(ego_route_id(route))} edges={quoteattr(edges)}/>")
+    for arm, per_hour in traffic.vehicles_per_hour.items():
+        for manoeuvre, share in zip(ROUTES, shares):
+            probability = per_hour * share / 3600.0  # SUMO: insertion probability per second
+            if probability <= 0:
+                continue
+            lines.append(
+                f'  <flow id="{arm}_{manoeuvre}" type="{BACKGROUND_TYPE}" begin="0" end="1e9" '
+                f'probability="{probability:.6f}" from="{arm}_in" to="{exit_arm(arm, manoeuvre)}_out" '
+                f'departLane="first" departSpeed="max" departPos="base"/>'
+            )
+    lines.append("</routes>")
+    return "\n".join(lines) + "\n"
+
+
+def write_routes(config: IntersectionConfig, path: Path) -> None:
+    """Write the route file atomically (temporary file in the same folder, then rename)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    with os.fdopen(fd, "w") as handle:
+        handle.write(routes_xml(config))
+    os.replace(tmp, path)

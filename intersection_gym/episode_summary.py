@@ -1,0 +1,63 @@
+"""Per-episode bookkeeping: the summary the env puts in ``info["episode_summary"]`` at an episode's last step."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+SUDDEN_BRAKE_THRESHOLD = -4.0  # m/s^2: a decision whose ego acceleration is at or below this is a sudden brake
+
+
+@dataclass
+class EpisodeSummary:
+    """What happened in one episode.
+
+    :param outcome: ``success`` (arrived without collision), ``collision`` or ``timeout``.
+    :param travel_time: simulated seconds from insertion to the end of the episode.
+    :param min_gap: smallest approximate bumper gap (m) to any vehicle over the decisions (``inf`` if the road
+        was empty throughout); ``mean_gap`` averages it over decisions with a vehicle present.
+    :param sudden_brakes: decisions whose ego acceleration was at or below ``SUDDEN_BRAKE_THRESHOLD``.
+    """
+
+    outcome: str
+    route: str
+    travel_time: float
+    decisions: int
+    episode_return: float
+    min_gap: float
+    mean_gap: float
+    mean_speed: float
+    sudden_brakes: int
+    max_deceleration: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class EpisodeRecorder:
+    """Accumulates one episode decision by decision; :meth:`summary` closes it."""
+
+    route: str
+    gaps: list[float] = field(default_factory=list)
+    speeds: list[float] = field(default_factory=list)
+    accelerations: list[float] = field(default_factory=list)
+    episode_return: float = 0.0
+
+    def record(self, reward: float, speed: float, acceleration: float, gap: float) -> None:
+        self.episode_return += reward
+        self.speeds.append(speed)
+        self.accelerations.append(acceleration)
+        self.gaps.append(gap)
+
+    def summary(self, crashed: bool, arrived: bool, time: float) -> EpisodeSummary:
+        outcome = "collision" if crashed else ("success" if arrived else "timeout")
+        finite_gaps = [g for g in self.gaps if math.isfinite(g)]
+        return EpisodeSummary(
+            outcome=outcome, route=self.route, travel_time=float(time), decisions=len(self.speeds),
+            episode_return=float(self.episode_return), min_gap=min(finite_gaps, default=math.inf),
+            mean_gap=sum(finite_gaps) / len(finite_gaps) if finite_gaps else math.inf,
+            mean_speed=sum(self.speeds) / len(self.speeds) if self.speeds else 0.0,
+            sudden_brakes=sum(a <= SUDDEN_BRAKE_THRESHOLD for a in self.accelerations),
+            max_deceleration=float(max(0.0, -min(self.accelerations, default=0.0))),
+        )

@@ -1,0 +1,140 @@
+<?xml version="1.0" encoding="UTF-8"?>
+
+<!-- generated on 2026-12-12T13:06:43.213750+00:00 by Eclipse SUMO netconvert 1.28.0
+<netconvertConfiguration xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance" xsi:noNamespaceSchemaLocation="http://sumo.dlr.de/xsd/netconvertConfiguration.xsd">
+
+    <input>
+        <node-files value="/tmp/tmp055bi00i/n.nod.xml"/>
+        <edge-files value="/tmp/tmp055bi00i/e.edg.xml"/>
+    </input>
+
+    <output>
+        <output-file value="/tmp/tmp055bi00i/intersection_allway_stop.net.xml"/>
+        <output.street-names value="false"/>
+    </output>
+
+    <processing>
+        <offset.disable-normalization value="true"/>
+        <lefthand value="false"/>
+    </processing>
+
+    <junctions>
+        <no-turnarounds value="true"/>
+        <junctions.corner-detail value="5"/>
+    </junctions>
+
+</netconvertConfiguration>
+-->
+
+<net version="1.20" junctionCornerDetail="5" limitTurnSpeed="5.50" xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance" xsi:noNamespaceSchemaLocation="http://sumo.dlr.de/xsd/net_file.xsd">
+
+    <location netOffset="0.00,0.00" convBoundary="-100.00,-100.00,100.00,100.00" origBoundary="-100.00,-100.00,100.00,100.00" projParameter="!"/>
+
+    <edge id=":centre_0" function="internal">
+        <lane id=":centre_0_0" index="0" speed="6.51" length="9.03" shape="-1.60,7.20 -1.95,4.75 -3.00,3.00 -4.75,1.95 -7.20,1.60"/>
+    </edge>
+    <edge id=":centre_1" function="internal">
+        <lane id=":centre_1_0" index="0" speed="13.89" length="14.40" shape="-1.60,7.20 -1.60,-7.20"/>
+    </edge>
+    <edge id=":centre_2" function="internal">
+        <lane id=":centre_2_0" index="0" speed="8.00" length="14.19" shape="-1.60,7.20 -1.05,3.35 0.60,0.60 3.35,-1.05 7.20,-1.60"/>
+    </edge>
+    <edge id=":centre_3" function="internal">
+        <lane id=":centre_3_0" index="0" speed="6.51" length="9.03" shape="7.20,1.60 4.75,1.95 3.00,3.00 1.95,4.75 1.60,7.20"/>
+    </edge>
+    <edge id=":centre_4" function="internal">
+        <lane id=":centre_4_0" index="0" speed="13.89" length="14.40" shape="7.20,1.60 -7.20,1.60"/>
+    </edge>
+    <edge id=":centre_5" function="internal">
+        <lane id=":centre_5_0" index="0" speed="8.00" length="14.19" shape="7.20,1.60 3.35,1.05 0.60,-0.60 -1.05,-3.35 -1.60,-7.20"/>
+    </edge>
+    <edge id=":centre_6" function="internal">
+        <lane id=":centre_6_0" index="0" speed="6.51" length="9.03" shape="1.60,-7.20 1.95,-4.75 3.00,-3.00 4.75,-1.95 7.20,-1.60"/>
+    </edge>
+    <edge id=":centre_7" function="internal">
+        <lane id=":centre_7_0" index="0" speed="13.89" length="14.40" shape="1.60,-7.20 1.60,7.20"/>
+    </edge>
+    <edge id=":centre_8" function="internal">
+        <lane id=":centre_8_0" index="0" speed="8.00" length="14.19" shape="1.60,-7.20 1.05,-3.35 -0.60,-0.60 -3.35,1.05 -7.20,1.60"/>
+    </edge>
+    <edge id=":centre_9" function="internal">
+        <lane id=":centre_9_0" index="0" speed="6.51" length="9.03" shape="-7.20,-1.60 -4.75,-1.95 -3.00,-3.00 -1.95,-4.75 -1.60,-7.20"/>
+    </edge>
+    <edge id=":centre_10" function="internal">
+        <lane id=":centre_10_0" index="0" speed="13.89" length="14.40" shape="-7.20,-1.60 7.20,-1.60"/>
+    </edge>
+    <edge id=":centre_11" function="internal">
+        <lane id=":centre_11_0" index="0" speed="8.00" length="14.19" shape="-7.20,-1.60 -3.35,-1.05 -0.60,0.60 1.05,3.35 1.60,7.20"/>
+    </edge>
+
+    <edge id="east_in" from="east" to="centre" priority="1">
+        <lane id="east_in_0" index="0" speed="13.89" length="92.80" shape="100.00,1.60 7.20,1.60"/>
+    </edge>
+    <edge id="east_out" from="centre" to="east" priority="1">
+        <lane id="east_out_0" index="0" speed="13.89" length="92.80" shape="7.20,-1.60 100.00,-1.60"/>
+    </edge>
+    <edge id="north_in" from="north" to="centre" priority="1">
+        <lane id="north_in_0" index="0" speed="13.89" length="92.80" shape="-1.60,100.00 -1.60,7.20"/>
+    </edge>
+    <edge id="north_out" from="centre" to="north" priority="1">
+        <lane id="north_out_0" index="0" speed="13.89" length="92.80" shape="1.60,7.20 1.60,100.00"/>
+    </edge>
+    <edge id="south_in" from="south" to="centre" priority="1">
+        <lane id="south_in_0" index="0" speed="13.89" length="92.80" shape="1.60,-100.00 1.60,-7.20"/>
+    </edge>
+    <edge id="south_out" from="centre" to="south" priority="1">
+        <lane id="south_out_0" index="0" speed="13.89" length="92.80" shape="-1.60,-7.20 -1.60,-100.00"/>
+    </edge>
+    <edge id="west_in" from="west" to="centre" priority="1">
+        <lane id="west_in_0" index="0" speed="13.89" length="92.80" shape="-100.00,-1.60 -7.20,-1.60"/>
+    </edge>
+    <edge id="west_out" from="centre" to="west" priority="1">
+        <lane id="west_out_0" index="0" speed="13.89" length="92.80" shape="-7.20,1.60 -100.00,1.60"/>
+    </edge>
+
+    <junction id="centre" type="allway_stop" x="0.00" y="0.00" incLanes="north_in_0 east_in_0 south_in_0 west_in_0" intLanes=":centre_0_0 :centre_1_0 :centre_2_0 :centre_3_0 :centre_4_0 :centre_5_0 :centre_6_0 :centre_7_0 :centre_8_0 :centre_9_0 :centre_10_0 :centre_11_0" shape="-3.20,7.20 3.20,7.20 3.64,4.98 4.20,4.20 4.98,3.64 5.98,3.31 7.20,3.20 7.20,-3.20 4.98,-3.64 4.20,-4.20 3.64,-4.98 3.31,-5.98 3.20,-7.20 -3.20,-7.20 -3.64,-4.98 -4.20,-4.20 -4.98,-3.64 -5.98,-3.31 -7.20,-3.20 -7.20,3.20 -4.98,3.64 -4.20,4.20 -3.64,4.98 -3.31,5.98">
+        <request index="0"  response="000100010000" foes="000100010000" cont="0"/>
+        <request index="1"  response="111100110000" foes="111100110000" cont="0"/>
+        <request index="2"  response="110111110000" foes="110111110000" cont="0"/>
+        <request index="3"  response="100010000000" foes="100010000000" cont="0"/>
+        <request index="4"  response="100110000111" foes="100110000111" cont="0"/>
+        <request index="5"  response="111110000110" foes="111110000110" cont="0"/>
+        <request index="6"  response="010000000100" foes="010000000100" cont="0"/>
+        <request index="7"  response="110000111100" foes="110000111100" cont="0"/>
+        <request index="8"  response="110000110011" foes="110000110111" cont="0"/>
+        <request index="9"  response="000000100010" foes="000000100010" cont="0"/>
+        <request index="10" response="000111100110" foes="000111100110" cont="0"/>
+        <request index="11" response="000110011110" foes="000110111110" cont="0"/>
+    </junction>
+    <junction id="east" type="dead_end" x="100.00" y="0.00" incLanes="east_out_0" intLanes="" shape="100.00,0.00 100.00,-3.20 100.00,0.00"/>
+    <junction id="north" type="dead_end" x="0.00" y="100.00" incLanes="north_out_0" intLanes="" shape="0.00,100.00 3.20,100.00 0.00,100.00"/>
+    <junction id="south" type="dead_end" x="0.00" y="-100.00" incLanes="south_out_0" intLanes="" shape="0.00,-100.00 -3.20,-100.00 0.00,-100.00"/>
+    <junction id="west" type="dead_end" x="-100.00" y="0.00" incLanes="west_out_0" intLanes="" shape="-100.00,0.00 -100.00,3.20 -100.00,0.00"/>
+
+    <connection from="east_in" to="north_out" fromLane="0" toLane="0" via=":centre_3_0" dir="r" state="w"/>
+    <connection from="east_in" to="west_out" fromLane="0" toLane="0" via=":centre_4_0" dir="s" state="w"/>
+    <connection from="east_in" to="south_out" fromLane="0" toLane="0" via=":centre_5_0" dir="l" state="w"/>
+    <connection from="north_in" to="west_out" fromLane="0" toLane="0" via=":centre_0_0" dir="r" state="w"/>
+    <connection from="north_in" to="south_out" fromLane="0" toLane="0" via=":centre_1_0" dir="s" state="w"/>
+    <connection from="north_in" to="east_out" fromLane="0" toLane="0" via=":centre_2_0" dir="l" state="w"/>
+    <connection from="south_in" to="east_out" fromLane="0" toLane="0" via=":centre_6_0" dir="r" state="w"/>
+    <connection from="south_in" to="north_out" fromLane="0" toLane="0" via=":centre_7_0" dir="s" state="w"/>
+    <connection from="south_in" to="west_out" fromLane="0" toLane="0" via=":centre_8_0" dir="l" state="w"/>
+    <connection from="west_in" to="south_out" fromLane="0" toLane="0" via=":centre_9_0" dir="r" state="w"/>
+    <connection from="west_in" to="east_out" fromLane="0" toLane="0" via=":centre_10_0" dir="s" state="w"/>
+    <connection from="west_in" to="north_out" fromLane="0" toLane="0" via=":centre_11_0" dir="l" state="w"/>
+
+    <connection from=":centre_0" to="west_out" fromLane="0" toLane="0" dir="r" state="M"/>
+    <connection from=":centre_1" to="south_out" fromLane="0" toLane="0" dir="s" state="M"/>
+    <connection from=":centre_2" to="east_out" fromLane="0" toLane="0" dir="l" state="M"/>
+    <connection from=":centre_3" to="north_out" fromLane="0" toLane="0" dir="r" state="M"/>
+    <connection from=":centre_4" to="west_out" fromLane="0" toLane="0" dir="s" state="M"/>
+    <connection from=":centre_5" to="south_out" fromLane="0" toLane="0" dir="l" state="M"/>
+    <connection from=":centre_6" to="east_out" fromLane="0" toLane="0" dir="r" state="M"/>
+    <connection from=":centre_7" to="north_out" fromLane="0" toLane="0" dir="s" state="M"/>
+    <connection from=":centre_8" to="west_out" fromLane="0" toLane="0" dir="l" state="M"/>
+    <connection from=":centre_9" to="south_out" fromLane="0" toLane="0" dir="r" state="M"/>
+    <connection from=":centre_10" to="east_out" fromLane="0" toLane="0" dir="s" state="M"/>
+    <connection from=":centre_11" to="north_out" fromLane="0" toLane="0" dir="l" state="M"/>
+
+</net>

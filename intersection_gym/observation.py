@@ -1,0 +1,117 @@
+"""Snapshot -> observation: the ego and its nearest vehicles as an ``(N, F)`` float32 array in the ego's frame.
+
+Row 0 is the ego; rows 1..N-1 are the nearest background vehicles within ``observation.range`` (by centre
+distance, nearest first); unused rows are all zeros (presence 0). Every feature is scaled and clipped to
+``[-1, 1]``. ``FEATURES`` names the columns; the env docstring has the table.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+
+from intersection_gym.config import IntersectionConfig
+from intersection_gym.geometry import ROUTE_CODE, IntersectionGeometry
+from intersection_gym.snapshot import WorldSnapshot
+
+FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h", "d_junction", "speed", "accel", "turn", "d_exit")
+ACCEL_SCALE = 5.0  # m/s^2
+
+
+def _corners_in_frame(dx: float, dy: float, rel_heading: float, half_length: float, half_width: float):
+    """Corners of a rectangle centred at (dx, dy) with heading ``rel_heading``, in another box's frame."""
+    c, s = math.cos(rel_heading), math.sin(rel_heading)
+    return [(dx + c * f - s * side, dy + s * f + c * side)
+            for f, side in ((half_length, half_width), (-half_length, half_width), (-half_length, -half_width),
+                         (half_length, -half_width))]
+
+
+def _against_box(corners, box_half_length: float, box_half_width: float) -> tuple[bool, float]:
+    """Whether the box's own axes separate ``corners`` from the box, and their smallest distance to it."""
+    xs, ys = [x for x, _ in corners], [y for _, y in corners]
+    separated = (min(xs) > box_half_length or max(xs) < -box_half_length or min(ys) > box_half_width
+                 or max(ys) < -box_half_width)
+    distance = min(math.hypot(max(abs(x) - box_half_length, 0.0), max(abs(y) - box_half_width, 0.0))
+                   for x, y in corners)
+    return separated, distance
+
+
+def rectangle_clearance(a: tuple[float, float, float, float, float], b: tuple[float, float, float, float, float]):
+    """Euclidean clearance (m) between two rectangles ``(x, y, heading, length, width)``; 0 if they overlap.
+
+    Two disjoint convex polygons are nearest at a vertex of one of them, so the clearance is the smallest distance
+    from a corner of either rectangle to the other (a point-to-box distance in that box's own frame). Overlap is the
+    separating-axis test, whose axes are the two boxes' own frames. Plain floats: for the one or two candidates
+    per step this is several times faster than numpy.
+    """
+    ax, ay, ah, al, aw = a
+    bx, by, bh, bl, bw = b
+    dx, dy = bx - ax, by - ay
+    ca, sa, cb, sb = math.cos(ah), math.sin(ah), math.cos(bh), math.sin(bh)
+    sep_a, to_a = _against_box(_corners_in_frame(dx * ca + dy * sa, dy * ca - dx * sa, bh - ah, bl / 2, bw / 2),
+                               al / 2, aw / 2)
+    sep_b, to_b = _against_box(_corners_in_frame(-dx * cb - dy * sb, dx * sb - dy * cb, ah - bh, al / 2, aw / 2),
+                               bl / 2, bw / 2)
+    return min(to_a, to_b) if (sep_a or sep_b) else 0.0
+
+
+def nearest_gap(snapshot: WorldSnapshot) -> float:
+    """Clearance (m) between the ego's rectangle and the nearest vehicle's; ``inf`` on an empty road."""
+    vehicles, ego = snapshot.vehicles, snapshot.ego
+    if len(vehicles) == 0:
+        return float("inf")
+    # Clearance lies in [centre distance - both half diagonals, centre distance]: only vehicles whose lower bound
+    # beats the best upper bound can be nearest, usually one or two, so the exact test runs on those alone.
+    distances = np.linalg.norm(vehicles.positions - ego.position, axis=1)
+    radii = 0.5 * np.hypot(vehicles.lengths, vehicles.widths) + 0.5 * math.hypot(ego.length, ego.width)
+    ego_box = (float(ego.position[0]), float(ego.position[1]), ego.heading, ego.length, ego.width)
+    return min(rectangle_clearance(ego_box, (*vehicles.positions[i], vehicles.headings[i], vehicles.lengths[i],
+                                             vehicles.widths[i]))
+               for i in np.flatnonzero(distances - radii <= distances.min()))
+
+
+class ObservationBuilder:
+    """Builds the ``(N, F)`` observation of the env contract from a :class:`WorldSnapshot`."""
+
+    def __init__(self, config: IntersectionConfig, geometry: IntersectionGeometry) -> None:
+        self.n_rows = config.observation.vehicles
+        self.range = config.observation.range
+        self.speed_scale = config.ego.max_speed
+        self.geometry = geometry
+        self.space = gym.spaces.Box(-1.0, 1.0, shape=(self.n_rows, len(FEATURES)), dtype=np.float32)
+
+    def build(self, snapshot: WorldSnapshot) -> np.ndarray:
+        ego, vehicles = snapshot.ego, snapshot.vehicles
+        chosen = np.zeros(0, dtype=np.int64)
+        if len(vehicles):
+            distances = np.linalg.norm(vehicles.positions - ego.position, axis=1)
+            visible = np.flatnonzero(distances <= self.range)
+            chosen = visible[np.argsort(distances[visible], kind="stable")][: self.n_rows - 1]
+        # Row 0 is the ego, rows 1.. the chosen vehicles: one vectorised pass over all of them.
+        centres = np.vstack([ego.position[None], vehicles.positions[chosen]])
+        headings = np.concatenate([[ego.heading], vehicles.headings[chosen]])
+        speeds = np.concatenate([[ego.speed], vehicles.speeds[chosen]])
+        lengths = np.concatenate([[ego.length], vehicles.lengths[chosen]])
+        cos, sin = np.cos(headings), np.sin(headings)
+        cos_e, sin_e = cos[0], sin[0]
+        offsets = centres - centres[0]
+        rel_vx, rel_vy = speeds * cos - speeds[0] * cos_e, speeds * sin - speeds[0] * sin_e
+        fronts = centres + 0.5 * lengths[:, None] * np.stack([cos, sin], axis=-1)
+        n = len(headings)
+        obs = np.zeros((self.n_rows, len(FEATURES)), dtype=np.float64)
+        obs[:n, 0] = 1.0
+        obs[:n, 1] = (offsets[:, 0] * cos_e + offsets[:, 1] * sin_e) / self.range  # ego frame: x forward, y left
+        obs[:n, 2] = (offsets[:, 1] * cos_e - offsets[:, 0] * sin_e) / self.range
+        obs[:n, 3] = (rel_vx * cos_e + rel_vy * sin_e) / (2.0 * self.speed_scale)
+        obs[:n, 4] = (rel_vy * cos_e - rel_vx * sin_e) / (2.0 * self.speed_scale)
+        obs[:n, 5] = np.cos(headings - headings[0])
+        obs[:n, 6] = np.sin(headings - headings[0])
+        obs[:n, 7] = self.geometry.distance_to_junction(fronts, headings) / self.range
+        obs[:n, 8] = speeds / self.speed_scale
+        obs[:n, 9] = np.concatenate([[ego.acceleration], vehicles.accelerations[chosen]]) / ACCEL_SCALE
+        obs[1:n, 10] = vehicles.turn_signals[chosen]
+        obs[0, 10] = ROUTE_CODE[ego.route]
+        obs[0, 11] = (ego.route_length - ego.route_progress) / self.range
+        return np.clip(obs, -1.0, 1.0).astype(np.float32)

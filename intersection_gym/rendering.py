@@ -1,0 +1,63 @@
+"""Top-down picture of a :class:`WorldSnapshot`, drawn with Pillow: no simulator GUI and no screen needed."""
+
+from __future__ import annotations
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+from intersection_gym.geometry import ARM_DIRECTIONS, IntersectionGeometry
+from intersection_gym.snapshot import WorldSnapshot
+
+GRASS, ROAD, MARKING = (96, 140, 80), (70, 70, 74), (235, 235, 235)
+BACKGROUND_CAR, EGO_CAR, CRASHED_CAR, TEXT = (70, 120, 230), (230, 40, 40), (255, 170, 0), (255, 255, 255)
+
+
+class TopDownRenderer:
+    """Draws snapshots as ``(size, size, 3)`` uint8 RGB arrays of the ``view_radius`` metres around the junction."""
+
+    def __init__(self, geometry: IntersectionGeometry, size: int = 400, view_radius: float = 60.0) -> None:
+        self.geometry = geometry
+        self.size = size
+        self.scale = size / (2.0 * min(view_radius, geometry.arm_length))  # pixels per metre
+        self._background = self._draw_roads()
+
+    def _to_pixels(self, points: np.ndarray) -> list[tuple[float, float]]:
+        points = np.asarray(points, dtype=float).reshape(-1, 2)
+        return [(self.size / 2 + x * self.scale, self.size / 2 - y * self.scale) for x, y in points]
+
+    def _draw_roads(self) -> Image.Image:
+        image = Image.new("RGB", (self.size, self.size), GRASS)
+        draw = ImageDraw.Draw(image)
+        g = self.geometry
+        half_road = g.lane_width
+        for dx, dy in ARM_DIRECTIONS.values():
+            along, across = np.array([dx, dy]), np.array([-dy, dx])
+            corners = [across * half_road, along * g.arm_length + across * half_road,
+                       along * g.arm_length - across * half_road, -across * half_road]
+            draw.polygon(self._to_pixels(np.array(corners)), fill=ROAD)
+            for start in np.arange(g.junction_half_size + 1.0, g.arm_length, 6.0):  # dashed centre line
+                draw.line(self._to_pixels(np.array([along * start, along * (start + 3.0)])), fill=MARKING, width=1)
+        h = g.junction_half_size
+        draw.polygon(self._to_pixels(np.array([[-h, -h], [h, -h], [h, h], [-h, h]])), fill=ROAD)
+        return image
+
+    def _car(self, draw: ImageDraw.ImageDraw, centre: np.ndarray, heading: float, length: float, width: float,
+             colour: tuple[int, int, int]) -> None:
+        forward = np.array([np.cos(heading), np.sin(heading)])
+        left = np.array([-forward[1], forward[0]])
+        corners = [centre + forward * length / 2 + left * width / 2, centre + forward * length / 2 - left * width / 2,
+                   centre - forward * length / 2 - left * width / 2, centre - forward * length / 2 + left * width / 2]
+        draw.polygon(self._to_pixels(np.array(corners)), fill=colour, outline=(0, 0, 0))
+
+    def render(self, snapshot: WorldSnapshot) -> np.ndarray:
+        image = self._background.copy()
+        draw = ImageDraw.Draw(image)
+        vehicles = snapshot.vehicles
+        for i in range(len(vehicles)):
+            self._car(draw, vehicles.positions[i], vehicles.headings[i], vehicles.lengths[i], vehicles.widths[i],
+                      BACKGROUND_CAR)
+        ego = snapshot.ego
+        self._car(draw, ego.position, ego.heading, ego.length, ego.width, CRASHED_CAR if snapshot.crashed else EGO_CAR)
+        status = "COLLISION" if snapshot.crashed else ("ARRIVED" if snapshot.arrived else ego.route)
+        draw.text((6, 6), f"t={snapshot.time:5.1f}s  v={ego.speed:4.1f}m/s  {status}", fill=TEXT)
+        return np.asarray(image, dtype=np.uint8)

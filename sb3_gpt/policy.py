@@ -1,0 +1,243 @@
+"""``GPTQPolicy``: a DQN policy whose Q-network is a (pretrained) :class:`~sb3_gpt.model.GPT`.
+
+The Q-network is ``GPTFeaturesExtractor`` (the GPT backbone, last time step) followed by one
+``Linear(d_model, A)``, the shape of the GPT's action head. From a checkpoint, both the backbone and that
+Linear take the pretrained weights, so before any update ``argmax Q`` is the pretrained greedy action.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
+from torch import nn
+
+from sb3_gpt.checkpoint import check_spaces, load_checkpoint, read_checkpoint_config
+from sb3_gpt.model import GPTBackbone, GPTConfig
+
+
+class GPTFeaturesExtractor(BaseFeaturesExtractor):
+    """The GPT backbone as an SB3 features extractor: the hidden state of the last time step.
+
+    :param observation_space: ``Box(N, F)`` or ``Box(K, N, F)`` with ``K <= context_length``
+    :param gpt_config: the architecture, as a :class:`GPTConfig` or a dict of its fields
+    """
+
+    def __init__(self, observation_space: spaces.Box, gpt_config: GPTConfig | dict[str, Any]) -> None:
+        config = as_gpt_config(gpt_config)
+        check_spaces(config, observation_space, None, where="GPTFeaturesExtractor")
+        super().__init__(observation_space, features_dim=config.d_model)
+        self.config = config
+        self.backbone = GPTBackbone(config)
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        """
+        :param observations: ``(B, N, F)`` or ``(B, K, N, F)``
+        :return: ``(B, d_model)``
+        """
+        return self.backbone(observations)[:, -1]
+
+
+class GPTQPolicy(DQNPolicy):
+    """DQN policy (online and target Q-networks) built on a GPT, optionally initialised from a checkpoint.
+
+    Use with ``DQN("GPTQPolicy", env, policy_kwargs=...)`` after ``import sb3_gpt``. Prefer
+    ``policy_kwargs=gpt_policy_kwargs(checkpoint, ...)``: it stores the architecture next to the path, so
+    ``DQN.load`` of the saved model works after the checkpoint directory is gone.
+
+    Architecture: ``gpt_checkpoint`` if given (and present), else ``gpt_config``, else a default
+    :class:`GPTConfig` sized from the spaces. Dropout is always 0 here (SB3 runs the target network in eval mode).
+
+    Keeping the prior: SB3's default exploration (epsilon 1.0 -> 0.05 over 10% of training) acts randomly at
+    first, and large early TD updates can overwrite the prior. Recommended starting point::
+
+        DQN("GPTQPolicy", env, policy_kwargs=gpt_policy_kwargs(path, backbone_lr_scale=0.1),
+            learning_rate=1e-4, exploration_initial_eps=0.05, exploration_final_eps=0.05,
+            learning_starts=1_000, target_update_interval=1_000, buffer_size=100_000)
+
+    Replay memory: SB3's ``ReplayBuffer`` keeps observations and next observations, ``2 * buffer_size *
+    K * N * F * 4`` bytes (half with ``optimize_memory_usage=True``). At K=8, N=16, F=10 that is 1.0 GB per
+    100k transitions, 10 GB at SB3's default ``buffer_size=1_000_000``.
+
+    :param observation_space: ``Box(N, F)`` or ``Box(K, N, F)``
+    :param action_space: ``Discrete(A)``
+    :param lr_schedule: learning-rate schedule (given by the algorithm)
+    :param gpt_checkpoint: a checkpoint directory written by :func:`~sb3_gpt.checkpoint.save_checkpoint`
+    :param gpt_config: the architecture (:class:`GPTConfig` or dict); with ``gpt_checkpoint`` it must match the
+        checkpoint, and it lets the policy be rebuilt when the checkpoint is missing (``DQN.load``), with a
+        warning, from fresh weights that the caller is expected to overwrite
+    :param backbone_lr_scale: the backbone's learning rate is this times the algorithm's (the Q head's is 1x);
+        re-applied at every optimizer step, so SB3's learning-rate schedule still drives both
+    :param freeze_backbone: train the Q head only
+    :param net_arch: must be ``None`` or ``[]``: the Q head is a single Linear
+    :param activation_fn: unused (no hidden layers); kept for SB3's constructor signature
+    :param normalize_images: unused for these observations; kept for SB3's constructor signature
+    :param optimizer_class: the optimizer (``th.optim.Adam`` by default)
+    :param optimizer_kwargs: extra optimizer arguments, excluding the learning rate
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        gpt_checkpoint: str | os.PathLike[str] | None = None,
+        gpt_config: GPTConfig | dict[str, Any] | None = None,
+        backbone_lr_scale: float = 1.0,
+        freeze_backbone: bool = False,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        if net_arch:
+            raise ValueError(f"GPTQPolicy needs net_arch=[] (the Q head is one Linear), got {net_arch}")
+        if backbone_lr_scale < 0:
+            raise ValueError(f"backbone_lr_scale must be >= 0, got {backbone_lr_scale}")
+        config, pretrained = _resolve_architecture(gpt_checkpoint, gpt_config, observation_space, action_space)
+        # read by _build, which DQNPolicy.__init__ calls
+        self.gpt_checkpoint = None if gpt_checkpoint is None else str(gpt_checkpoint)
+        self.gpt_config = config
+        self.backbone_lr_scale = float(backbone_lr_scale)
+        self.freeze_backbone = freeze_backbone
+        self._pretrained_state = pretrained
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch=[],
+            activation_fn=activation_fn,
+            features_extractor_class=GPTFeaturesExtractor,
+            features_extractor_kwargs={"gpt_config": asdict(config)},
+            normalize_images=normalize_images,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+        )
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        """Build both Q-networks (DQNPolicy), load the pretrained weights into the online one, resync the target,
+        then make the optimizer with a backbone and a head parameter group."""
+        super()._build(lr_schedule)
+        if self._pretrained_state is not None:
+            _load_pretrained(self.q_net, self._pretrained_state)
+            self.q_net_target.load_state_dict(self.q_net.state_dict())
+            self._pretrained_state = None
+        backbone = self.q_net.features_extractor
+        backbone.requires_grad_(not self.freeze_backbone)
+        groups = [{"params": list(self.q_net.q_net.parameters()), "lr_scale": 1.0}]
+        if not self.freeze_backbone:
+            groups.insert(0, {"params": list(backbone.parameters()), "lr_scale": self.backbone_lr_scale})
+        self.optimizer = self.optimizer_class(groups, lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
+        self.optimizer.register_step_pre_hook(_apply_lr_scale)
+        self.optimizer.register_step_post_hook(_remove_lr_scale)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        del data["features_extractor_class"], data["features_extractor_kwargs"]  # fixed by this class
+        data.update(
+            gpt_checkpoint=None,  # the state dict saved with these parameters holds the weights
+            gpt_config=asdict(self.gpt_config),
+            backbone_lr_scale=self.backbone_lr_scale,
+            freeze_backbone=self.freeze_backbone,
+        )
+        return data
+
+
+def gpt_policy_kwargs(checkpoint: str | os.PathLike[str], **kwargs: Any) -> dict[str, Any]:
+    """``policy_kwargs`` for ``DQN("GPTQPolicy", ...)`` from a checkpoint, with its architecture included.
+
+    Reads only ``config.json``. Because the architecture is in the kwargs (which SB3 saves in the model zip),
+    ``DQN.load`` can rebuild the policy when the checkpoint directory no longer exists.
+
+    :param checkpoint: a checkpoint directory
+    :param kwargs: other :class:`GPTQPolicy` arguments (``backbone_lr_scale``, ``freeze_backbone``, ...)
+    :return: ``{"gpt_checkpoint": absolute path, "gpt_config": dict, **kwargs}``
+    """
+    config = read_checkpoint_config(checkpoint)["gpt_config"]
+    return {"gpt_checkpoint": str(Path(checkpoint).resolve()), "gpt_config": asdict(config), **kwargs}
+
+
+def as_gpt_config(config: GPTConfig | dict[str, Any]) -> GPTConfig:
+    """:return: ``config`` as a :class:`GPTConfig` (from itself or a dict of its fields)"""
+    if isinstance(config, GPTConfig):
+        return config
+    if isinstance(config, dict):
+        return GPTConfig(**config)
+    raise TypeError(f"gpt_config must be a GPTConfig or a dict, got {type(config).__name__}")
+
+
+def _resolve_architecture(
+    checkpoint: str | os.PathLike[str] | None,
+    gpt_config: GPTConfig | dict[str, Any] | None,
+    observation_space: spaces.Space,
+    action_space: spaces.Space,
+) -> tuple[GPTConfig, dict[str, th.Tensor] | None]:
+    """:return: ``(config with dropout 0, pretrained GPT state dict or None)``"""
+    config = None if gpt_config is None else replace(as_gpt_config(gpt_config), dropout=0.0)
+    if checkpoint is not None:
+        if Path(checkpoint).exists() or config is None:
+            try:
+                model, _ = load_checkpoint(checkpoint, observation_space, action_space)
+            except FileNotFoundError as e:
+                raise FileNotFoundError(
+                    f"{e}. Restore it, or (when loading a saved DQN) pass custom_objects={{'policy_kwargs': ...}}"
+                    " with a 'gpt_config'; create models with policy_kwargs=sb3_gpt.gpt_policy_kwargs(path) so the"
+                    " architecture is saved with them."
+                ) from e
+            loaded = replace(model.config, dropout=0.0)
+            if config is not None and config != loaded:
+                raise ValueError(f"gpt_config {config} does not match checkpoint {checkpoint}: {loaded}")
+            return loaded, model.state_dict()
+        warnings.warn(
+            f"GPT checkpoint {checkpoint} not found: building the architecture from gpt_config with fresh weights. "
+            "Expected inside DQN.load (the saved weights replace them); otherwise the pretrained prior is not used.",
+            stacklevel=3,
+        )
+    if config is None:
+        config = _default_config(observation_space, action_space)
+    check_spaces(config, observation_space, action_space, where="gpt_config")
+    return config, None
+
+
+def _default_config(observation_space: spaces.Space, action_space: spaces.Space) -> GPTConfig:
+    """A :class:`GPTConfig` with default widths sized from ``Box(N, F)`` / ``Box(K, N, F)`` and ``Discrete(A)``."""
+    shape = getattr(observation_space, "shape", None) or ()
+    if not isinstance(observation_space, spaces.Box) or len(shape) not in (2, 3):
+        raise ValueError(f"GPTQPolicy needs a Box(N, F) or Box(K, N, F) observation space, got {observation_space}")
+    if not isinstance(action_space, spaces.Discrete):
+        raise ValueError(f"GPTQPolicy needs a Discrete action space, got {action_space}")
+    k = shape[0] if len(shape) == 3 else 1
+    return GPTConfig(n_entities=shape[-2], n_features=shape[-1], n_actions=int(action_space.n), context_length=k)
+
+
+def _load_pretrained(q_net: QNetwork, gpt_state: dict[str, th.Tensor]) -> None:
+    """Copy a GPT state dict into a Q-network: ``backbone.*`` into the extractor, the action head into the Q head.
+
+    The optional next-observation head has no counterpart and is dropped.
+    """
+    state = {f"features_extractor.{k}": v for k, v in gpt_state.items() if k.startswith("backbone.")}
+    state["q_net.0.weight"] = gpt_state["action_head.weight"]
+    state["q_net.0.bias"] = gpt_state["action_head.bias"]
+    q_net.load_state_dict(state, strict=True)
+
+
+def _apply_lr_scale(optimizer: th.optim.Optimizer, args: Any, kwargs: Any) -> None:
+    """Step pre-hook: multiply each group's lr (as set by SB3) by its ``lr_scale`` for this step."""
+    for group in optimizer.param_groups:
+        group["unscaled_lr"] = group["lr"]
+        group["lr"] = group["lr"] * group.get("lr_scale", 1.0)
+
+
+def _remove_lr_scale(optimizer: th.optim.Optimizer, args: Any, kwargs: Any) -> None:
+    """Step post-hook: put back the lr SB3 set, so ``param_groups`` always shows (and logs) the schedule's lr."""
+    for group in optimizer.param_groups:
+        group["lr"] = group.pop("unscaled_lr", group["lr"])

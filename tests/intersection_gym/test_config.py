@@ -1,0 +1,74 @@
+import pytest
+
+from intersection_gym.config import ConfigError, IntersectionConfig, reference_table
+
+
+def test_defaults_validate_and_round_trip():
+    config = IntersectionConfig()
+    assert config.traffic.vehicles_per_hour == {"north": 200.0, "east": 200.0, "south": 200.0, "west": 200.0}
+    assert IntersectionConfig.from_dict(config.to_dict()) == config
+    assert config.substeps == 5
+
+
+def test_section_overrides_merge_field_by_field():
+    config = IntersectionConfig.from_dict({"traffic": {"sigma": 0.2}})
+    assert config.traffic.sigma == 0.2
+    assert config.traffic.tau == 1.0  # the rest of the section survives (deep merge)
+    again = config.updated({"traffic": {"tau": 1.5}})
+    assert (again.traffic.sigma, again.traffic.tau) == (0.2, 1.5)
+    assert config.traffic.tau == 1.0  # updated() does not mutate
+
+
+def test_unique_field_names_work_without_section():
+    config = IntersectionConfig.from_dict({"ego_route": "left", "history_length": 3})
+    assert config.scenario.ego_route == "left"
+    assert config.observation.history_length == 3
+
+
+def test_per_arm_demand_mapping_fills_missing_arms_with_zero():
+    config = IntersectionConfig.from_dict({"vehicles_per_hour": {"east": 300, "west": 300}})
+    assert config.traffic.vehicles_per_hour == {"north": 0.0, "east": 300.0, "south": 0.0, "west": 300.0}
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"trafic": {}}, "unknown config key 'trafic'; did you mean 'traffic'"),
+        ({"traffic": {"vph": 3}}, "unknown config key in section 'traffic': 'vph'"),
+        ({"ego_route": "u-turn"}, "scenario.ego_route = 'u-turn' is not allowed; expected one of"),
+        ({"junction_type": "unregulated"}, "scenario.junction_type = 'unregulated' is not allowed"),
+        ({"vehicles_per_hour": -5}, "traffic.vehicles_per_hour = -5 is out of range; expected a number >= 0.0"),
+        ({"vehicles_per_hour": "many"}, "traffic.vehicles_per_hour = 'many' has type str; expected a number"),
+        ({"vehicles_per_hour": {"northeast": 3}}, "unknown config key in traffic.vehicles_per_hour: 'northeast'"),
+        ({"turning": {"left": 0, "straight": 0, "right": 0}}, "expected at least one positive share"),
+        ({"vehicles": 2.5}, "observation.vehicles = 2.5 has type float; expected an integer"),
+        ({"vehicles": True}, "observation.vehicles = True has type bool; expected an integer"),
+        ({"time_limit": 0}, "scenario.time_limit = 0 is out of range; expected a number > 0.0"),
+        ({"time_limit": float("nan")}, "scenario.time_limit = nan is not finite"),
+        ({"ssm": "yes"}, "simulation.ssm = 'yes' has type str; expected true or false"),
+        ({"decision_period": 0.25}, "simulation.decision_period = 0.25 is not a multiple of"),
+        ({"ego": {"initial_speed": 20.0}}, "ego.initial_speed = 20.0 exceeds ego.max_speed"),
+        ({"traffic": 3}, "config section 'traffic' = 3; expected a mapping"),
+    ],
+)
+def test_invalid_values_name_key_value_and_allowed(overrides, message):
+    with pytest.raises(ConfigError) as error:
+        IntersectionConfig.from_dict(overrides)
+    assert message in str(error.value)
+
+
+def test_config_error_is_a_value_error():
+    assert issubclass(ConfigError, ValueError)
+
+
+def test_reference_table_lists_every_key():
+    table = reference_table()
+    for key in ("scenario.junction_type", "traffic.vehicles_per_hour", "reward.collision", "simulation.isolation"):
+        assert f"`{key}`" in table
+
+
+def test_docs_env_page_has_the_current_reference_table():
+    from pathlib import Path
+
+    page = (Path(__file__).parents[2] / "docs" / "env.md").read_text()
+    assert reference_table() in page, "docs/env.md is stale: regenerate its config table from reference_table()"

@@ -1,0 +1,71 @@
+"""sb3_gpt.model: shapes and the invariances the docstring promises."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from sb3_gpt import GPT, GPTConfig
+
+
+@pytest.fixture
+def obs(random_observations) -> torch.Tensor:
+    """(B=6, K=3, N=4, F=5) with at least one padding row per step in row 3."""
+    x = random_observations(np.random.default_rng(1), 6, history=3)
+    x[:, :, 3] = 0.0
+    return torch.from_numpy(x)
+
+
+@pytest.mark.parametrize("vehicle_attention", [True, False])
+def test_shapes(tiny_config: GPTConfig, obs: torch.Tensor, vehicle_attention: bool) -> None:
+    model = GPT(replace(tiny_config, vehicle_attention=vehicle_attention, aux_next_obs=True)).eval()
+    assert model(obs).shape == (6, 3, 3)
+    assert model(obs[:, :2]).shape == (6, 2, 3)  # shorter histories use the first positions
+    assert model(obs[:, -1]).shape == (6, 1, 3)  # (B, N, F) is one step
+    assert model.features(obs).shape == (6, 32)
+    assert model.predict_next_obs(model.hidden(obs)).shape == (6, 3, 4, 5)
+    assert model.n_params == sum(p.numel() for p in model.parameters()) > 0
+
+
+def test_rejects_wrong_shapes(tiny_config: GPTConfig) -> None:
+    model = GPT(tiny_config)
+    with pytest.raises(ValueError, match=r"expected obs of shape \(B, K, 4, 5\)"):
+        model(torch.zeros(2, 3, 4, 6))
+    with pytest.raises(ValueError, match="exceeds context_length=3"):
+        model(torch.zeros(2, 4, 4, 5))
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ValueError, match="divisible"):
+        GPTConfig(4, 5, 3, d_model=30, n_heads=4)
+    with pytest.raises(ValueError, match="n_actions"):
+        GPTConfig(4, 5, 0)
+
+
+@pytest.mark.parametrize("vehicle_attention", [True, False])
+def test_padding_rows_change_nothing(tiny_config: GPTConfig, obs: torch.Tensor, vehicle_attention: bool) -> None:
+    model = GPT(replace(tiny_config, vehicle_attention=vehicle_attention)).eval()
+    changed = obs.clone()
+    changed[:, :, 3, 1:] = torch.randn(6, 3, 4) * 10  # presence stays 0
+    torch.testing.assert_close(model(changed), model(obs), rtol=0, atol=1e-6)
+
+
+def test_permuting_other_rows_changes_nothing(tiny_config: GPTConfig, obs: torch.Tensor) -> None:
+    model = GPT(tiny_config).eval()
+    permuted = obs[:, :, [0, 3, 1, 2]]
+    torch.testing.assert_close(model(permuted), model(obs), rtol=0, atol=1e-5)
+    swapped_agent = obs[:, :, [1, 0, 2, 3]]  # row 0 is the agent: moving it must matter
+    assert not torch.allclose(model(swapped_agent), model(obs), atol=1e-4)
+
+
+@pytest.mark.parametrize("vehicle_attention", [True, False])
+def test_causal_over_time(tiny_config: GPTConfig, obs: torch.Tensor, vehicle_attention: bool) -> None:
+    model = GPT(replace(tiny_config, vehicle_attention=vehicle_attention)).eval()
+    changed = obs.clone()
+    changed[:, 2] = torch.from_numpy(np.random.default_rng(2).uniform(-1, 1, (6, 4, 5)).astype(np.float32))
+    before, after = model(obs), model(changed)
+    torch.testing.assert_close(after[:, :2], before[:, :2], rtol=0, atol=0)
+    assert not torch.allclose(after[:, 2], before[:, 2])

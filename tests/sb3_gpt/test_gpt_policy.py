@@ -1,0 +1,144 @@
+"""sb3_gpt.policy: GPTQPolicy inside plain Stable-Baselines3 DQN."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+from stable_baselines3 import DQN
+
+from sb3_gpt import GPTFeaturesExtractor, GPTQPolicy, gpt_policy_kwargs, load_checkpoint
+
+SMALL_DQN: dict[str, Any] = {"buffer_size": 1_000, "learning_starts": 50, "batch_size": 16, "train_freq": 4}
+
+
+def _q_values(model: DQN, obs: np.ndarray) -> torch.Tensor:
+    with torch.no_grad():
+        return model.q_net(torch.from_numpy(obs))
+
+
+def _state_equal(a: torch.nn.Module, b: torch.nn.Module) -> bool:
+    sa, sb = a.state_dict(), b.state_dict()
+    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def test_alias_is_registered(make_env) -> None:
+    assert DQN.policy_aliases["GPTQPolicy"] is GPTQPolicy
+    model = DQN("GPTQPolicy", make_env(None), **SMALL_DQN)
+    assert isinstance(model.policy, GPTQPolicy)
+    assert isinstance(model.q_net.features_extractor, GPTFeaturesExtractor)
+    assert len(model.q_net.q_net) == 1 and isinstance(model.q_net.q_net[0], torch.nn.Linear)
+
+
+@pytest.mark.parametrize("history", [3, None])
+def test_greedy_policy_at_step_0_is_the_pretrained_policy(
+    make_env, pretrained_checkpoint: Path, random_observations, history: int | None
+) -> None:
+    gpt, _ = load_checkpoint(pretrained_checkpoint)
+    model = DQN("GPTQPolicy", make_env(history), policy_kwargs={"gpt_checkpoint": pretrained_checkpoint}, **SMALL_DQN)
+    obs = random_observations(np.random.default_rng(123), 500, history=history)
+    with torch.no_grad():
+        expected = gpt(torch.from_numpy(obs))[:, -1].argmax(-1).numpy()
+    actions, _ = model.predict(obs, deterministic=True)
+    agreement = float(np.mean(actions == expected))
+    assert agreement >= 0.99 and len(np.unique(expected)) > 1
+    assert agreement == 1.0  # same weights, same computation
+    assert _state_equal(model.q_net, model.q_net_target)
+
+
+def test_mismatched_checkpoint_is_explained(pretrained_checkpoint: Path) -> None:
+    with pytest.raises(ValueError, match=r"expects observations Box\(4, 5\).*got Box\(4, 6\)"):
+        GPTQPolicy(spaces.Box(-1, 1, (4, 6), np.float32), spaces.Discrete(3), lambda _: 1e-3, pretrained_checkpoint)
+    with pytest.raises(ValueError, match=r"expects actions Discrete\(3\)"):
+        GPTQPolicy(spaces.Box(-1, 1, (4, 5), np.float32), spaces.Discrete(2), lambda _: 1e-3, pretrained_checkpoint)
+    with pytest.raises(ValueError, match="net_arch"):
+        GPTQPolicy(spaces.Box(-1, 1, (4, 5), np.float32), spaces.Discrete(3), lambda _: 1e-3, net_arch=[64])
+
+
+def test_save_load_after_checkpoint_is_deleted(
+    make_env, pretrained_checkpoint: Path, random_observations, tmp_path: Path
+) -> None:
+    checkpoint = tmp_path / "copy"
+    shutil.copytree(pretrained_checkpoint, checkpoint)
+    env = make_env(3)
+    model = DQN("GPTQPolicy", env, policy_kwargs=gpt_policy_kwargs(checkpoint, backbone_lr_scale=0.5), **SMALL_DQN)
+    model.learn(100)
+    model.save(tmp_path / "dqn.zip")
+    shutil.rmtree(checkpoint)
+
+    with pytest.warns(UserWarning, match="not found"):
+        loaded = DQN.load(tmp_path / "dqn.zip", env=env)
+    obs = random_observations(np.random.default_rng(5), 64, history=3)
+    torch.testing.assert_close(_q_values(loaded, obs), _q_values(model, obs), rtol=0, atol=0)
+    assert _state_equal(loaded.q_net_target, model.q_net_target)
+    assert [g["lr_scale"] for g in loaded.policy.optimizer.param_groups] == [0.5, 1.0]
+
+
+def test_plain_path_kwarg_explains_missing_checkpoint(make_env, pretrained_checkpoint: Path, tmp_path: Path) -> None:
+    checkpoint = tmp_path / "copy"
+    shutil.copytree(pretrained_checkpoint, checkpoint)
+    model = DQN("GPTQPolicy", make_env(None), policy_kwargs={"gpt_checkpoint": str(checkpoint)}, **SMALL_DQN)
+    model.save(tmp_path / "dqn.zip")
+    shutil.rmtree(checkpoint)
+    with pytest.raises(FileNotFoundError, match="gpt_policy_kwargs"):
+        DQN.load(tmp_path / "dqn.zip")
+
+
+def test_policy_save_load_needs_no_checkpoint(make_env, pretrained_checkpoint: Path, tmp_path: Path) -> None:
+    model = DQN("GPTQPolicy", make_env(3), policy_kwargs={"gpt_checkpoint": pretrained_checkpoint}, **SMALL_DQN)
+    model.policy.save(tmp_path / "policy.pt")
+    loaded = GPTQPolicy.load(tmp_path / "policy.pt")
+    assert loaded.gpt_checkpoint is None
+    assert _state_equal(loaded.q_net, model.q_net)
+
+
+@pytest.mark.parametrize("history", [None, 3])
+@pytest.mark.parametrize("pretrained", [True, False])
+def test_learn_runs(make_env, pretrained_checkpoint: Path, history: int | None, pretrained: bool) -> None:
+    policy_kwargs = {"gpt_checkpoint": pretrained_checkpoint} if pretrained else {}
+    model = DQN("GPTQPolicy", make_env(history), policy_kwargs=policy_kwargs, seed=0, **SMALL_DQN)
+    before = [p.detach().clone() for p in model.q_net.parameters()]
+    model.learn(200)
+    assert model.num_timesteps == 200 and model._n_updates > 0
+    assert any(not torch.equal(a, b) for a, b in zip(before, model.q_net.parameters(), strict=True))
+
+
+def _record_step_lrs(model: DQN) -> list[list[float]]:
+    """Record each param group's lr as the optimizer step sees it (after GPTQPolicy's own pre-hook)."""
+    seen: list[list[float]] = []
+    model.policy.optimizer.register_step_pre_hook(lambda opt, *_: seen.append([g["lr"] for g in opt.param_groups]))
+    return seen
+
+
+def test_backbone_lr_scale_survives_sb3_lr_updates(make_env, pretrained_checkpoint: Path) -> None:
+    model = DQN(
+        "GPTQPolicy",
+        make_env(None),
+        policy_kwargs={"gpt_checkpoint": pretrained_checkpoint, "backbone_lr_scale": 0.1},
+        learning_rate=lambda progress: 1e-3 * progress,  # SB3 rewrites every group's lr at each train() call
+        **SMALL_DQN,
+    )
+    seen = _record_step_lrs(model)
+    model.learn(200)
+    assert len(seen) > 10 and len({head for _, head in seen}) > 1  # the schedule moved
+    for backbone, head in seen:
+        assert backbone == pytest.approx(0.1 * head)
+    # between steps the groups show the unscaled lr that SB3 set (and logs)
+    assert [g["lr"] for g in model.policy.optimizer.param_groups] == [seen[-1][1]] * 2
+
+
+def test_freeze_backbone_trains_the_head_only(make_env, pretrained_checkpoint: Path) -> None:
+    kwargs = {"gpt_checkpoint": pretrained_checkpoint, "freeze_backbone": True}
+    model = DQN("GPTQPolicy", make_env(3), policy_kwargs=kwargs, **SMALL_DQN)
+    backbone = {k: v.clone() for k, v in model.q_net.features_extractor.state_dict().items()}
+    head = model.q_net.q_net[0].weight.detach().clone()
+    model.learn(200)
+    for k, v in model.q_net.features_extractor.state_dict().items():
+        assert torch.equal(v, backbone[k]), k
+    assert not torch.equal(model.q_net.q_net[0].weight, head)
+    assert _state_equal(model.q_net.features_extractor, model.q_net_target.features_extractor)
