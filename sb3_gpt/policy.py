@@ -77,6 +77,10 @@ class GPTQPolicy(DQNPolicy):
     :param backbone_lr_scale: the backbone's learning rate is this times the algorithm's (the Q head's is 1x);
         re-applied at every optimizer step, so SB3's learning-rate schedule still drives both
     :param freeze_backbone: train the Q head only
+    :param q_init_scale: from a checkpoint, the Q head starts as ``q_init_scale * logits + q_init_offset``: the
+        greedy action is the pretrained one for any ``q_init_scale > 0``, while the scale sets the initial action
+        gaps and the offset the initial value level, in the units of the env's returns
+    :param q_init_offset: see ``q_init_scale``
     :param net_arch: must be ``None`` or ``[]``: the Q head is a single Linear
     :param activation_fn: unused (no hidden layers); kept for SB3's constructor signature
     :param normalize_images: unused for these observations; kept for SB3's constructor signature
@@ -93,6 +97,8 @@ class GPTQPolicy(DQNPolicy):
         gpt_config: GPTConfig | dict[str, Any] | None = None,
         backbone_lr_scale: float = 1.0,
         freeze_backbone: bool = False,
+        q_init_scale: float = 1.0,
+        q_init_offset: float = 0.0,
         net_arch: list[int] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
         normalize_images: bool = True,
@@ -103,12 +109,15 @@ class GPTQPolicy(DQNPolicy):
             raise ValueError(f"GPTQPolicy needs net_arch=[] (the Q head is one Linear), got {net_arch}")
         if backbone_lr_scale < 0:
             raise ValueError(f"backbone_lr_scale must be >= 0, got {backbone_lr_scale}")
+        if not q_init_scale > 0:
+            raise ValueError(f"q_init_scale must be > 0 (it must keep the greedy action), got {q_init_scale}")
         config, pretrained = _resolve_architecture(gpt_checkpoint, gpt_config, observation_space, action_space)
         # read by _build, which DQNPolicy.__init__ calls
         self.gpt_checkpoint = None if gpt_checkpoint is None else str(gpt_checkpoint)
         self.gpt_config = config
         self.backbone_lr_scale = float(backbone_lr_scale)
         self.freeze_backbone = freeze_backbone
+        self.q_init_scale, self.q_init_offset = float(q_init_scale), float(q_init_offset)
         self._pretrained_state = pretrained
         super().__init__(
             observation_space,
@@ -128,7 +137,7 @@ class GPTQPolicy(DQNPolicy):
         then make the optimizer with a backbone and a head parameter group."""
         super()._build(lr_schedule)
         if self._pretrained_state is not None:
-            _load_pretrained(self.q_net, self._pretrained_state)
+            _load_pretrained(self.q_net, self._pretrained_state, self.q_init_scale, self.q_init_offset)
             self.q_net_target.load_state_dict(self.q_net.state_dict())
             self._pretrained_state = None
         backbone = self.q_net.features_extractor
@@ -148,6 +157,8 @@ class GPTQPolicy(DQNPolicy):
             gpt_config=asdict(self.gpt_config),
             backbone_lr_scale=self.backbone_lr_scale,
             freeze_backbone=self.freeze_backbone,
+            q_init_scale=self.q_init_scale,
+            q_init_offset=self.q_init_offset,
         )
         return data
 
@@ -219,14 +230,16 @@ def _default_config(observation_space: spaces.Space, action_space: spaces.Space)
     return GPTConfig(n_entities=shape[-2], n_features=shape[-1], n_actions=int(action_space.n), context_length=k)
 
 
-def _load_pretrained(q_net: QNetwork, gpt_state: dict[str, th.Tensor]) -> None:
-    """Copy a GPT state dict into a Q-network: ``backbone.*`` into the extractor, the action head into the Q head.
+def _load_pretrained(q_net: QNetwork, gpt_state: dict[str, th.Tensor], q_scale: float = 1.0,
+                     q_offset: float = 0.0) -> None:
+    """Copy a GPT state dict into a Q-network: ``backbone.*`` into the extractor, the action head into the Q head
+    as ``Q = q_scale * logits + q_offset`` (any ``q_scale > 0`` keeps the greedy action).
 
     The optional next-observation head has no counterpart and is dropped.
     """
     state = {f"features_extractor.{k}": v for k, v in gpt_state.items() if k.startswith("backbone.")}
-    state["q_net.0.weight"] = gpt_state["action_head.weight"]
-    state["q_net.0.bias"] = gpt_state["action_head.bias"]
+    state["q_net.0.weight"] = q_scale * gpt_state["action_head.weight"]
+    state["q_net.0.bias"] = q_scale * gpt_state["action_head.bias"] + q_offset
     q_net.load_state_dict(state, strict=True)
 
 

@@ -56,8 +56,13 @@ class ProcessBackend(Backend):
         try:
             status, value = self._connection.recv()
         except (EOFError, OSError) as error:
+            self._process.join(timeout=5)
+            hint = ""
+            if method == "start":
+                hint = (" (a worker is started with multiprocessing's 'spawn', which re-imports the main script: "
+                        "protect a script's top-level code with `if __name__ == \"__main__\":`)")
             raise BackendError(f"the backend worker process (pid {self._process.pid}) died during {method!r}; "
-                               f"exit code {self._process.exitcode}") from error
+                               f"exit code {self._process.exitcode}{hint}") from error
         if status == "error":
             raise BackendError(f"the backend worker failed during {method!r}: {value}")
         return value

@@ -142,3 +142,16 @@ def test_freeze_backbone_trains_the_head_only(make_env, pretrained_checkpoint: P
         assert torch.equal(v, backbone[k]), k
     assert not torch.equal(model.q_net.q_net[0].weight, head)
     assert _state_equal(model.q_net.features_extractor, model.q_net_target.features_extractor)
+
+
+def test_q_init_scale_and_offset_keep_the_greedy_action(make_env, pretrained_checkpoint: Path, random_observations):
+    gpt, _ = load_checkpoint(pretrained_checkpoint)
+    kwargs = {"gpt_checkpoint": pretrained_checkpoint, "q_init_scale": 2.5, "q_init_offset": 4.0}
+    model = DQN("GPTQPolicy", make_env(None), policy_kwargs=kwargs, **SMALL_DQN)
+    obs = random_observations(np.random.default_rng(7), 200, history=None)
+    with torch.no_grad():
+        logits = gpt(torch.from_numpy(obs))[:, -1]
+    torch.testing.assert_close(_q_values(model, obs), 2.5 * logits + 4.0, rtol=1e-5, atol=1e-5)
+    assert _state_equal(model.q_net, model.q_net_target)
+    with pytest.raises(ValueError, match="q_init_scale must be > 0"):
+        DQN("GPTQPolicy", make_env(None), policy_kwargs={**kwargs, "q_init_scale": 0.0}, **SMALL_DQN)
