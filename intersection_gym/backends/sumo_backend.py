@@ -91,7 +91,7 @@ class SumoBackend(Backend):
         self._route = "straight"
         self._route_length = 0.0
         self._t_insert = 0.0
-        self._last_ego: EgoState | None = None
+        self._ego_values: dict = {}
         self._last_ssm: dict[str, float] = {}
 
     # -- episode protocol -------------------------------------------------------------------------------------
@@ -121,6 +121,7 @@ class SumoBackend(Backend):
             arrived = EGO_ID in libsumo.simulation.getArrivedIDList()
             if crashed or arrived:
                 break
+            self._ego_values = libsumo.vehicle.getSubscriptionResults(EGO_ID)  # the ego's last state if it arrives
         return self._snapshot(crashed=crashed, arrived=arrived, collision_with=other)
 
     def close(self) -> None:
@@ -179,7 +180,7 @@ class SumoBackend(Backend):
         for vehicle in libsumo.vehicle.getIDList():
             libsumo.vehicle.subscribe(vehicle, _VARIABLES)
         libsumo.vehicle.subscribe(EGO_ID, [*_VARIABLES, libsumo.VAR_DISTANCE])
-        self._last_ego = None
+        self._ego_values = libsumo.vehicle.getSubscriptionResults(EGO_ID)
 
     def _snapshot(self, crashed: bool, arrived: bool, collision_with: str | None) -> WorldSnapshot:
         time = libsumo.simulation.getTime() - self._t_insert
@@ -187,11 +188,10 @@ class SumoBackend(Backend):
         ego_values = others.pop(EGO_ID, None)
         if ego_values:
             ego = self._ego_state(ego_values)
-        else:  # the ego has arrived and left the simulation: keep its last pose at the end of the route
-            ego = self._last_ego
+        else:  # the ego arrived and left the simulation during the last substep: its state one substep before
+            ego = self._ego_state(self._ego_values)
             ego.route_progress = ego.route_length
             others = {}
-        self._last_ego = ego
         ssm = {}
         if self.config.simulation.ssm:
             ssm = self._ssm() if ego_values else self._last_ssm

@@ -1,0 +1,9 @@
+"""Demonstrations and recorded trajectories in the env's own observation/action format.
+
+* :mod:`intersection_gym.data.dataset`: the on-disk format (Minari, HDF5), its metadata and the 7:3 split.
+* :mod:`intersection_gym.data.expert`: SUMO's own driver as the demonstrator, and :func:`collect`.
+* :mod:`intersection_gym.data.interaction` and :mod:`intersection_gym.data.ngsim`: converters of the INTERACTION
+  and NGSIM trajectory files, through :mod:`intersection_gym.data.trajectories` (what both share).
+
+See ``docs/datasets.md``. Nothing here downloads anything: the real datasets are files the user already has.
+"""

@@ -1,0 +1,168 @@
+"""The dataset format: round trip, metadata, the split, atomic writes, and refusing what it should not trust."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from intersection_gym.data import dataset as ds
+from intersection_gym.data.dataset import DatasetError, Episode
+
+OBS_SPACE = gym.spaces.Box(-1.0, 1.0, (4, 12), np.float32)
+ACT_SPACE = gym.spaces.Discrete(3)
+
+
+def make_episodes(n: int, groups: int | None = None, seed: int = 0) -> list[Episode]:
+    rng = np.random.default_rng(seed)
+    episodes = []
+    for i in range(n):
+        t = int(rng.integers(3, 9))
+        done = np.zeros(t, dtype=bool)
+        done[-1] = True
+        episodes.append(Episode(
+            observations=rng.uniform(-1, 1, (t + 1, 4, 12)).astype(np.float32), actions=rng.integers(0, 3, t),
+            rewards=rng.normal(size=t), terminations=done, truncations=np.zeros(t, dtype=bool),
+            infos={"speed": rng.uniform(0, 10, t + 1), "position": rng.normal(size=(t + 1, 2)),
+                   "is_success": np.r_[np.zeros(t, dtype=bool), True]},
+            seed=i, group=f"g{i % groups}" if groups else None, metadata={"route": "left", "travel_time": 1.5 * i}))
+    return episodes
+
+
+def write(path, episodes, **kwargs):
+    kwargs.setdefault("metadata", {"expert": {"name": "test"}, "seeds": {"first": 0}})
+    return ds.write_dataset(path, episodes, source="sumo-expert", observation_space=OBS_SPACE,
+                            action_space=ACT_SPACE, env_config={"ego": {"control": "sumo"}}, **kwargs)
+
+
+def test_round_trip_keeps_every_array_and_the_metadata(tmp_path):
+    episodes = make_episodes(10)
+    path = write(tmp_path / "demos", episodes)
+    loaded = ds.load_episodes(path)
+    assert len(loaded) == 10
+    for original, back in zip(episodes, loaded):
+        assert back.observations.dtype == np.float32 and back.observations.shape == original.observations.shape
+        np.testing.assert_array_equal(back.observations, original.observations)
+        np.testing.assert_array_equal(back.actions, original.actions)
+        np.testing.assert_array_equal(back.rewards, original.rewards)
+        np.testing.assert_array_equal(back.terminations, original.terminations)
+        np.testing.assert_array_equal(back.infos["position"], original.infos["position"])
+    meta = ds.read_metadata(path)
+    assert meta["source"] == "sumo-expert" and meta["format_version"] == ds.FORMAT_VERSION
+    assert meta["env_config"] == {"ego": {"control": "sumo"}} and meta["expert"] == {"name": "test"}
+    assert meta["packages"]["minari"] and meta["created"].endswith("+00:00")
+    assert meta["total_episodes"] == 10 and meta["total_steps"] == sum(len(e) for e in episodes)
+    per_episode = ds.episode_metadata(path)
+    assert [m["seed"] for m in per_episode] == list(range(10))
+    assert per_episode[3]["route"] == "left" and per_episode[3]["travel_time"] == 4.5
+
+
+def test_split_is_7_to_3_by_group_without_leakage(tmp_path):
+    episodes = make_episodes(40, groups=20)
+    path = write(tmp_path / "demos", episodes, split_unit="seed")
+    meta = ds.read_metadata(path)
+    train, test = meta["split"]["train"], meta["split"]["test"]
+    assert sorted(train + test) == list(range(40))
+    groups = [m["group"] for m in ds.episode_metadata(path)]
+    assert not {groups[i] for i in train} & {groups[i] for i in test}
+    assert len({groups[i] for i in train}) == 14 and len({groups[i] for i in test}) == 6
+    assert ds.split_indices(groups, seed=0) == (train, test)
+    assert ds.split_indices(groups, seed=1) != (train, test)
+    assert [e.id for e in ds.load_split(path, "test")] == test
+    with pytest.raises(ValueError, match="split"):
+        ds.load_split(path, "validation")
+
+
+def test_split_episodes_feed_the_gpt_pretraining(tmp_path):
+    from sb3_gpt.pretrain import make_windows
+
+    path = write(tmp_path / "demos", make_episodes(10))
+    train = ds.load_split(path, "train")
+    windows = make_windows(train, context_length=3)
+    assert len(windows) == sum(len(e.actions) for e in train)
+    assert tuple(windows.obs.shape[1:]) == (4, 12)
+
+
+def test_minari_loads_it_by_id_too(tmp_path, monkeypatch):
+    import minari
+
+    write(tmp_path / "sumo-expert-v0", make_episodes(3))
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    assert minari.load_dataset("sumo-expert-v0").total_episodes == 3
+
+
+def test_interrupted_write_leaves_nothing(tmp_path, monkeypatch):
+    from minari.dataset._storages.hdf5_storage import HDF5Storage
+
+    original = HDF5Storage.update_episodes
+
+    def interrupted(self, episodes):
+        original(self, list(episodes)[:2])
+        raise KeyboardInterrupt  # e.g. Ctrl-C half-way through the episodes
+
+    monkeypatch.setattr(HDF5Storage, "update_episodes", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        write(tmp_path / "demos", make_episodes(5))
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(FileNotFoundError, match="no dataset"):
+        ds.load_split(tmp_path / "demos", "train")
+
+
+def test_an_incomplete_or_foreign_directory_is_refused(tmp_path):
+    path = write(tmp_path / "demos", make_episodes(4))
+    metadata_file = path / "data" / "metadata.json"
+    raw = json.loads(metadata_file.read_text())
+    # A killed writer's leftovers: Minari's files without our metadata (ours is written last).
+    partial = tmp_path / "partial"
+    shutil.copytree(path, partial)
+    (partial / "data" / "metadata.json").write_text(json.dumps({k: v for k, v in raw.items() if k != ds.METADATA_KEY}))
+    with pytest.raises(DatasetError, match="incomplete write"):
+        ds.load_dataset(partial)
+    # Counts that disagree (episodes missing) are refused too.
+    short = dict(raw, total_episodes=3)
+    metadata_file.write_text(json.dumps(short))
+    with pytest.raises(DatasetError, match="episode counts disagree"):
+        ds.load_split(path, "train")
+
+
+def test_loading_never_builds_an_env_named_by_the_file(tmp_path):
+    path = write(tmp_path / "demos", make_episodes(2))
+    metadata_file = path / "data" / "metadata.json"
+    raw = json.loads(metadata_file.read_text())
+    del raw["observation_space"]  # Minari would then gym.make(env_spec) to learn the space
+    raw["env_spec"] = json.dumps({"id": "Evil-v0", "entry_point": "os:system", "kwargs": {"command": "false"},
+                                  "additional_wrappers": []})
+    metadata_file.write_text(json.dumps(raw))
+    with pytest.raises(DatasetError, match="refusing to let Minari build an env"):
+        ds.load_episodes(path)
+
+
+def test_existing_directory_needs_overwrite(tmp_path):
+    path = write(tmp_path / "demos", make_episodes(2))
+    with pytest.raises(FileExistsError):
+        write(path, make_episodes(3))
+    write(path, make_episodes(3), overwrite=True)
+    assert ds.read_metadata(path)["total_episodes"] == 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["demos"]
+    (tmp_path / "not-a-dataset").mkdir()
+    with pytest.raises(FileExistsError, match="not a dataset"):
+        write(tmp_path / "not-a-dataset", make_episodes(1), overwrite=True)
+
+
+def test_malformed_episodes_are_refused_before_writing(tmp_path):
+    bad = make_episodes(2)
+    bad[1].observations = bad[1].observations[:-1]
+    with pytest.raises(DatasetError, match=r"episode 1: observations have shape .* \(T\+1 observations"):
+        write(tmp_path / "demos", bad)
+    bad = make_episodes(1)
+    bad[0].actions = bad[0].actions + 3
+    with pytest.raises(DatasetError, match=r"episode 0: actions must be .* in \[0, 3\)"):
+        write(tmp_path / "demos", bad)
+    bad = make_episodes(1)
+    bad[0].infos["speed"] = bad[0].infos["speed"][:-1]
+    with pytest.raises(DatasetError, match=r"infos\['speed'\]"):
+        write(tmp_path / "demos", bad)
+    assert not (tmp_path / "demos").exists()
