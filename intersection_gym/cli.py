@@ -1,12 +1,20 @@
-"""The ``intersection-gym`` command: ``intersection-gym demo [...]`` (more subcommands as stages land)."""
+"""The ``intersection-gym`` command: ``intersection-gym <subcommand> [options]``, each subcommand a module's ``main``.
+
+Subcommands are imported on use, so ``intersection-gym demo`` does not import torch.
+"""
 
 from __future__ import annotations
 
+import importlib
 import sys
 
-from intersection_gym import demo
-
-COMMANDS = {"demo": demo.main}
+COMMANDS = {
+    "demo": "intersection_gym.demo",
+    "collect": "intersection_gym.data.collect",
+    "convert-interaction": "intersection_gym.data.interaction",
+    "convert-ngsim": "intersection_gym.data.ngsim",
+    "pretraining-study": "intersection_gym.pretraining_study",
+}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -14,7 +22,7 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
         print(f"usage: intersection-gym {{{','.join(COMMANDS)}}} [options]   (each takes --help)")
         return 0 if not argv or argv[0] in ("-h", "--help") else 2
-    return COMMANDS[argv[0]](argv[1:])
+    return importlib.import_module(COMMANDS[argv[0]]).main(argv[1:])
 
 
 if __name__ == "__main__":
