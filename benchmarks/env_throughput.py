@@ -1,10 +1,13 @@
 """Env throughput: random-policy env steps/s, simulated seconds per wall second and reset time.
 
-    python benchmarks/env_throughput.py [--episodes 200] [--hw-steps 300]
+    python benchmarks/env_throughput.py [--episodes 200] [--highway-episodes 30] [--hw-steps 300]
+                                        [--highway-stock-road]
 
-Measures, in one run on one machine, ``UnsignalisedIntersection-v0`` on each available backend and
+Measures, in one run on one machine, ``UnsignalisedIntersection-v0`` on each backend (SUMO, highway-env) and
 highway-env's stock ``intersection-v0``, then prints the ratios (this machine is shared and noisy: compare the
-ratios, not absolute numbers across runs). Single process, seeded.
+ratios, not absolute numbers across runs). Single process, seeded. ``--highway-stock-road`` adds a row for the
+highway backend with highway-env's own ``RegulatedRoad`` / ``RoadNetwork`` methods in place of the backend's
+faster, decision-for-decision identical ones (the speed before that optimisation).
 """
 
 from __future__ import annotations
@@ -47,7 +50,11 @@ def measure(env: gym.Env, decision_period: float, max_steps: int, max_episodes: 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--episodes", type=int, default=200, help="episodes for our env (default 200)")
+    parser.add_argument("--highway-episodes", type=int, default=30,
+                        help="episodes for our env on the highway-env backend (default 30)")
     parser.add_argument("--hw-steps", type=int, default=300, help="steps of stock intersection-v0 (default 300)")
+    parser.add_argument("--highway-stock-road", action="store_true",
+                        help="also time the highway backend on highway-env's own road methods (before optimisation)")
     args = parser.parse_args()
 
     rows = {}
@@ -55,6 +62,25 @@ def main() -> None:
     period = env.unwrapped.config.simulation.decision_period
     rows["ours: sumo (libsumo)"] = measure(env, period, max_steps=10**9, max_episodes=args.episodes)
     env.close()
+
+    env = gym.make("UnsignalisedIntersection-v0", backend="highway")
+    rows["ours: highway-env"] = measure(env, period, max_steps=10**9, max_episodes=args.highway_episodes)
+    env.close()
+
+    if args.highway_stock_road:
+        from highway_env.road.regulation import RegulatedRoad
+        from highway_env.road.road import RoadNetwork
+
+        from intersection_gym.backends.highway_backend import IntersectionNetwork, IntersectionRoad
+
+        fast = IntersectionRoad.step, IntersectionRoad.enforce_road_rules, IntersectionNetwork.get_closest_lane_index
+        IntersectionRoad.step = RegulatedRoad.step
+        IntersectionRoad.enforce_road_rules = RegulatedRoad.enforce_road_rules
+        IntersectionNetwork.get_closest_lane_index = RoadNetwork.get_closest_lane_index
+        env = gym.make("UnsignalisedIntersection-v0", backend="highway")
+        rows["ours: highway, stock road"] = measure(env, period, max_steps=10**9, max_episodes=args.highway_episodes)
+        env.close()
+        IntersectionRoad.step, IntersectionRoad.enforce_road_rules, IntersectionNetwork.get_closest_lane_index = fast
 
     import highway_env  # noqa: F401 - registers intersection-v0
 
@@ -67,9 +93,15 @@ def main() -> None:
     for name, r in rows.items():
         print(f"{name:<30}{r['steps_per_s']:>10.0f}{r['steps_per_s_with_resets']:>11.0f}"
               f"{r['sim_s_per_wall_s']:>10.0f}{r['reset_ms_median']:>10.2f}{r['steps']:>8}")
-    ours, stock_row = rows["ours: sumo (libsumo)"], rows["highway-env intersection-v0"]
-    print(f"ratio sumo / intersection-v0: steps/s x{ours['steps_per_s'] / stock_row['steps_per_s']:.0f}, "
-          f"simulated s per wall s x{ours['sim_s_per_wall_s'] / stock_row['sim_s_per_wall_s']:.0f}")
+    stock_row = rows["highway-env intersection-v0"]
+    for name, label in (("ours: sumo (libsumo)", "sumo"), ("ours: highway-env", "highway")):
+        ours = rows[name]
+        print(f"ratio {label} / intersection-v0: steps/s x{ours['steps_per_s'] / stock_row['steps_per_s']:.1f}, "
+              f"simulated s per wall s x{ours['sim_s_per_wall_s'] / stock_row['sim_s_per_wall_s']:.1f}")
+    if "ours: highway, stock road" in rows:
+        before, after = rows["ours: highway, stock road"], rows["ours: highway-env"]
+        print(f"highway backend, optimised / stock road: steps/s x{after['steps_per_s'] / before['steps_per_s']:.1f}, "
+              f"reset x{before['reset_ms_median'] / after['reset_ms_median']:.1f} faster")
     print(f"(numpy {np.__version__}; decision period ours {period} s, intersection-v0 {stock_period} s)")
 
 

@@ -111,7 +111,9 @@ class ObservationConfig:
 
 @dataclass
 class SimulationConfig:
-    backend: str = _opt("sumo", "`sumo` (libsumo, in this process or a worker)", choices=("sumo",))
+    backend: str = _opt("sumo", "`sumo`: SUMO through libsumo, in this process or a worker; `highway`: highway-env's "
+                        "intersection road and IDM vehicles, in this process (see docs/backends.md for what each "
+                        "supports)", choices=("sumo", "highway"))
     step_length: float = _opt(0.1, "simulator step (s)", low=0.01, high=1.0)
     decision_period: float = _opt(0.5, "seconds between agent decisions; a multiple of step_length", low=0.01,
                                   high=10.0)
@@ -120,6 +122,18 @@ class SimulationConfig:
                           "process, a second env raises); `subprocess` runs it in a worker process; `auto` uses "
                           "the process if it is free, else a worker", choices=("auto", "in_process", "subprocess"))
 
+
+# Settings the highway-env backend cannot honour: key -> (the one value it accepts, why). SUMO's driver-model
+# parameters are accepted at their defaults only: highway-env's vehicles drive with its intersection IDM.
+_SUMO_DRIVER_KEYS = ("max_speed", "accel", "decel", "sigma", "tau", "speed_factor_std", "min_gap")
+HIGHWAY_BACKEND_REQUIRES: dict[str, tuple[Any, str]] = {
+    "scenario.junction_type": ("priority", "highway-env's intersection is a priority junction, east-west major"),
+    "simulation.ssm": (False, "the surrogate safety measures come from SUMO's SSM device"),
+    "simulation.isolation": ("auto", "highway-env runs in this process; isolation is about libsumo"),
+    **{f"traffic.{f.name}": (f.default, "a SUMO driver-model parameter; highway-env's vehicles use its "
+                                        "intersection IDM") for f in dataclasses.fields(TrafficConfig)
+       if f.name in _SUMO_DRIVER_KEYS},
+}
 
 SECTIONS: dict[str, type] = {
     "scenario": ScenarioConfig, "traffic": TrafficConfig, "ego": EgoConfig, "action": ActionConfig,
@@ -268,6 +282,13 @@ class IntersectionConfig:
         if self.ego.initial_speed > self.ego.max_speed:
             raise ConfigError(f"ego.initial_speed = {self.ego.initial_speed!r} exceeds ego.max_speed = "
                               f"{self.ego.max_speed!r}")
+        if sim.backend == "highway":
+            for key, (required, why) in HIGHWAY_BACKEND_REQUIRES.items():
+                section, name = key.split(".")
+                value = getattr(getattr(self, section), name)
+                if value != required:
+                    raise ConfigError(f"{key} = {value!r} is not supported by simulation.backend = 'highway' ({why}); "
+                                      f"expected {required!r} there, or use simulation.backend = 'sumo'")
 
 
 def _copy(value: Any) -> Any:

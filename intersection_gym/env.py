@@ -24,6 +24,10 @@ RESET_OPTION_FIELDS = {"ego_route", "time_limit"}
 
 def make_backend(config: IntersectionConfig) -> Backend:
     """The backend ``config.simulation`` asks for (see ``simulation.isolation`` for SUMO)."""
+    if config.simulation.backend == "highway":
+        from intersection_gym.backends.highway_backend import HighwayBackend
+
+        return HighwayBackend(config)
     from intersection_gym.backends.process_backend import ProcessBackend
     from intersection_gym.backends.sumo_backend import LibsumoInUseError, SumoBackend
 
