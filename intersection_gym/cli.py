@@ -11,6 +11,7 @@ import sys
 COMMANDS = {
     "demo": "intersection_gym.demo",
     "collect": "intersection_gym.data.collect",
+    "evaluate": "intersection_gym.evaluation",
     "convert-interaction": "intersection_gym.data.interaction",
     "convert-ngsim": "intersection_gym.data.ngsim",
     "pretraining-study": "intersection_gym.pretraining_study",

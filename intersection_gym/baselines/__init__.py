@@ -1,0 +1,16 @@
+"""The paper's classical decision-makers, each deciding from the observation alone through SB3's ``predict``.
+
+- :class:`RuleBasedPolicy` (RBS, ``rule_based_policy.py``): gap acceptance, right of way, car following.
+- :class:`FuzzyPolicy` (FLS, ``fuzzy_policy.py``): a Mamdani fuzzy controller over time margins, gaps and speed.
+- :class:`DijkstraPolicy` (``dijkstra_policy.py``): shortest path in a space-time-speed graph along the ego's path.
+
+Shared: ``intersection_map.py`` (paths, conflict zones and right of way of the shipped networks), ``scene.py``
+(observation -> physical quantities) and ``decision_maker.py`` (the ``predict`` plumbing). Build each from the
+env's config, e.g. ``RuleBasedPolicy(env.unwrapped.config)``.
+"""
+
+from intersection_gym.baselines.dijkstra_policy import DijkstraPolicy
+from intersection_gym.baselines.fuzzy_policy import FuzzyPolicy
+from intersection_gym.baselines.rule_based_policy import RuleBasedPolicy
+
+__all__ = ["DijkstraPolicy", "FuzzyPolicy", "RuleBasedPolicy"]

@@ -1,0 +1,281 @@
+"""Evaluation of decision-makers on seeded episodes: the paper's Table 2 metrics (see DESIGN.md section 8).
+
+:func:`evaluate_decision_maker` runs one episode per seed (``env.reset(seed=s)``) with any object that has SB3's
+``predict`` and returns one record per episode: the env's ``info["episode_summary"]`` plus the seed, the ego's
+trajectory (its position after reset and after every decision, for ADE/FDE against the expert), the actions and
+the time each ``predict`` call took. :func:`summarise` turns records into rates and means, :func:`markdown_table`
+into the table of ``docs/baselines.md``.
+
+Seeds. Scenario seeds are split so that nothing is tuned on test episodes:
+
+- :data:`TRAIN_SEEDS` (TRS) ``0 .. 699_999`` for training and tuning; the classical baselines' thresholds were
+  set on :data:`TUNING_SEEDS`, a slice of it;
+- :data:`TEST_SEEDS` (TES) ``1_000_000 .. 1_299_999`` for reported results only (7:3 in size, as in the paper).
+
+Command line (writes ``episodes.csv``, ``summary.csv`` and ``results.json`` into ``--out``, each atomically)::
+
+    python -m intersection_gym.evaluation --methods rbs fls dijkstra expert --episodes 200 --first-seed 1000000 \\
+        --out results/baselines
+
+``expert`` is SUMO's own driver as the ego (``ego.control="sumo"``; the actions are ignored).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import os
+import statistics
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from datetime import date
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+import intersection_gym  # noqa: F401  (registers the env)
+from intersection_gym import ENV_ID
+from intersection_gym.actions import KEEP
+from intersection_gym.config import IntersectionConfig
+
+TRAIN_SEEDS = range(0, 700_000)
+TEST_SEEDS = range(1_000_000, 1_300_000)
+TUNING_SEEDS = range(100_000, 100_300)
+OUTCOMES = ("success", "collision", "timeout")
+EPISODE_COLUMNS = ("method", "seed", "outcome", "route", "travel_time", "decisions", "episode_return", "min_gap",
+                   "mean_gap", "mean_speed", "sudden_brakes", "max_deceleration", "predict_ms_mean")
+
+
+class SumoDriver:
+    """The expert: the env drives the ego with SUMO's own driver (``ego.control="sumo"``); this ``predict``
+    returns a placeholder action the env ignores. Unlike the baselines, the expert uses privileged simulator
+    knowledge (SUMO's junction logic sees every vehicle's plan)."""
+
+    config_overrides = {"ego": {"control": "sumo"}}
+
+    def __init__(self, config: IntersectionConfig | None = None) -> None:
+        self.config = config
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        obs = np.asarray(observation)
+        single = self.config is None or obs.ndim == (2 if self.config.observation.history_length == 1 else 3)
+        return (np.int64(KEEP) if single else np.full(len(obs), KEEP, dtype=np.int64)), state
+
+
+def _factories() -> dict[str, Callable[[IntersectionConfig], Any]]:
+    from intersection_gym.baselines import DijkstraPolicy, FuzzyPolicy, RuleBasedPolicy
+
+    return {"rbs": RuleBasedPolicy, "fls": FuzzyPolicy, "dijkstra": DijkstraPolicy, "expert": SumoDriver}
+
+
+METHODS = ("rbs", "fls", "dijkstra", "expert")
+
+
+def method_config(method: str, env_config_or_overrides: IntersectionConfig | Mapping[str, Any] | None = None
+                  ) -> IntersectionConfig:
+    """The env config a method is evaluated under (the expert switches the ego to SUMO's driver)."""
+    config = _as_config(env_config_or_overrides)
+    return config.updated(SumoDriver.config_overrides) if method == "expert" else config
+
+
+def make_decision_maker(method: str, config: IntersectionConfig):
+    """The decision-maker ``method`` (one of :data:`METHODS`) for an env built from ``config``."""
+    factories = _factories()
+    if method not in factories:
+        raise ValueError(f"unknown method {method!r}; expected one of {list(factories)}")
+    return factories[method](config)
+
+
+def evaluate_decision_maker(policy: Any, env_config_or_overrides: IntersectionConfig | Mapping[str, Any] | None,
+                            seeds: Iterable[int], *, progress: bool = True, desc: str | None = None) -> list[dict]:
+    """Run one episode per seed with ``policy.predict`` (deterministic) and return one record per episode.
+
+    :param policy: anything with SB3's ``predict(observation, state, episode_start, deterministic)``.
+    :param env_config_or_overrides: an :class:`IntersectionConfig` or overrides as ``gym.make`` takes them.
+    :param seeds: scenario seeds; episode ``i`` starts with ``env.reset(seed=seeds[i])``.
+    :returns: per episode, ``info["episode_summary"]`` plus ``seed``, ``trajectory`` (ego positions, m, after
+        reset and after each decision), ``actions``, ``predict_ms`` (per decision) and ``wall_time`` (s).
+    """
+    config = _as_config(env_config_or_overrides)
+    env = gym.make(ENV_ID, config=config)
+    records = []
+    try:
+        for seed in tqdm(list(seeds), desc=desc, disable=not progress, unit="ep"):
+            started = time.perf_counter()
+            obs, info = env.reset(seed=int(seed))
+            trajectory, actions, predict_ms = [info["position"].tolist()], [], []
+            state, episode_start, done = None, np.ones(1, dtype=bool), False
+            while not done:
+                t0 = time.perf_counter()
+                action, state = policy.predict(obs, state=state, episode_start=episode_start, deterministic=True)
+                predict_ms.append((time.perf_counter() - t0) * 1e3)
+                action = int(np.asarray(action).reshape(-1)[0])
+                obs, _, terminated, truncated, info = env.step(action)
+                episode_start = np.zeros(1, dtype=bool)
+                trajectory.append(info["position"].tolist())
+                actions.append(action)
+                done = terminated or truncated
+            records.append({"seed": int(seed), **info["episode_summary"], "trajectory": trajectory,
+                            "actions": actions, "predict_ms": predict_ms,
+                            "wall_time": time.perf_counter() - started})
+    finally:
+        env.close()
+    return records
+
+
+def summarise(records: Sequence[Mapping[str, Any]]) -> dict[str, float]:
+    """Rates and means over episode records (as :func:`evaluate_decision_maker` returns them).
+
+    Rates come with their standard error ``sqrt(p (1 - p) / n)``; travel time is over successful episodes;
+    ``sudden_brakes`` is the total count of decisions at or below the env's sudden-braking threshold; gaps average
+    the per-episode minimum / mean gap over episodes that saw a vehicle. Latency and throughput appear when the
+    records carry ``predict_ms`` / ``wall_time``.
+    """
+    n = len(records)
+    if n == 0:
+        raise ValueError("no episode records to summarise")
+    out: dict[str, float] = {"episodes": n}
+    for outcome in OUTCOMES:
+        p = sum(r["outcome"] == outcome for r in records) / n
+        out[f"{outcome}_rate"] = p
+        out[f"{outcome}_rate_se"] = math.sqrt(p * (1.0 - p) / n)
+    times = [float(r["travel_time"]) for r in records if r["outcome"] == "success"]
+    out["travel_time_mean"] = statistics.fmean(times) if times else math.nan
+    out["travel_time_std"] = statistics.pstdev(times) if len(times) > 1 else (0.0 if times else math.nan)
+    out["sudden_brakes"] = int(sum(int(r["sudden_brakes"]) for r in records))
+    for key in ("min_gap", "mean_gap"):
+        finite = [float(r[key]) for r in records if math.isfinite(float(r[key]))]
+        out[f"{key}_mean"] = statistics.fmean(finite) if finite else math.nan
+    out["episode_return_mean"] = statistics.fmean(float(r["episode_return"]) for r in records)
+    latencies = [ms for r in records for ms in r.get("predict_ms", ())]
+    if latencies:
+        out["predict_ms_p50"] = float(np.percentile(latencies, 50))
+        out["predict_ms_p99"] = float(np.percentile(latencies, 99))
+    walls = [float(r["wall_time"]) for r in records if "wall_time" in r]
+    if walls:
+        out["episodes_per_s"] = len(walls) / sum(walls)
+    return out
+
+
+def markdown_table(summaries: Mapping[str, Mapping[str, float]]) -> str:
+    """The comparison table: one row per method."""
+    rows = ["| method | episodes | success (%) | collision (%) | timeout (%) | travel time (s) | sudden brakes | "
+            "mean min gap (m) | predict p50 / p99 (ms) | episodes/s |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for method, s in summaries.items():
+        rates = [f"{100 * s[f'{o}_rate']:.1f} ± {100 * s[f'{o}_rate_se']:.1f}" for o in OUTCOMES]
+        latency = (f"{s['predict_ms_p50']:.3f} / {s['predict_ms_p99']:.3f}" if "predict_ms_p50" in s else "-")
+        speed = f"{s['episodes_per_s']:.1f}" if "episodes_per_s" in s else "-"
+        rows.append(f"| {method} | {s['episodes']} | {' | '.join(rates)} | {s['travel_time_mean']:.2f} ± "
+                    f"{s['travel_time_std']:.2f} | {s['sudden_brakes']} | {s['min_gap_mean']:.2f} | {latency} | "
+                    f"{speed} |")
+    return "\n".join(rows)
+
+
+def write_results(out_dir: Path | str, records: Mapping[str, Sequence[Mapping[str, Any]]],
+                  summaries: Mapping[str, Mapping[str, float]], meta: Mapping[str, Any]) -> list[Path]:
+    """Write ``episodes.csv`` (one row per episode), ``summary.csv`` (one per method) and ``results.json``
+    (everything, trajectories included) into ``out_dir``, each through a temporary file and a rename."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    episodes = io.StringIO()
+    writer = csv.DictWriter(episodes, fieldnames=EPISODE_COLUMNS, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    for method, rows in records.items():
+        for r in rows:
+            ms = r.get("predict_ms") or [math.nan]
+            writer.writerow({**r, "method": method, "predict_ms_mean": statistics.fmean(ms)})
+    summary = io.StringIO()
+    keys = sorted({k for s in summaries.values() for k in s})
+    writer = csv.DictWriter(summary, fieldnames=["method", *keys], lineterminator="\n")
+    writer.writeheader()
+    for method, s in summaries.items():
+        writer.writerow({"method": method, **s})
+    payload = {"meta": dict(meta), "summaries": summaries, "episodes": records}
+    paths = [out / "episodes.csv", out / "summary.csv", out / "results.json"]
+    texts = [episodes.getvalue(), summary.getvalue(), json.dumps(_json_safe(payload), indent=1)]
+    for path, text in zip(paths, texts):
+        _write_atomic(path, text)
+    return paths
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m intersection_gym.evaluation",
+                                     description="Evaluate decision-makers on seeded episodes (Table 2 metrics).")
+    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--first-seed", type=int, default=TEST_SEEDS.start,
+                        help=f"first scenario seed (default: the test range TES, {TEST_SEEDS.start})")
+    parser.add_argument("--junction-type", default=None, help="scenario.junction_type (default: the env's)")
+    parser.add_argument("--vehicles-per-hour", type=float, default=None, help="traffic.vehicles_per_hour per arm")
+    parser.add_argument("--ego-route", default=None, help="scenario.ego_route (default: random per episode)")
+    parser.add_argument("--out", default=None, help="folder for episodes.csv, summary.csv and results.json")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error("--episodes must be at least 1")
+    overrides: dict[str, dict[str, Any]] = {}
+    if args.junction_type:
+        overrides.setdefault("scenario", {})["junction_type"] = args.junction_type
+    if args.ego_route:
+        overrides.setdefault("scenario", {})["ego_route"] = args.ego_route
+    if args.vehicles_per_hour is not None:
+        overrides.setdefault("traffic", {})["vehicles_per_hour"] = args.vehicles_per_hour
+    base = IntersectionConfig.from_dict(overrides)
+    seeds = range(args.first_seed, args.first_seed + args.episodes)
+    records, summaries = {}, {}
+    for method in args.methods:
+        config = method_config(method, base)
+        policy = make_decision_maker(method, config)
+        records[method] = evaluate_decision_maker(policy, config, seeds, progress=not args.no_progress, desc=method)
+        summaries[method] = summarise(records[method])
+    print(markdown_table(summaries))
+    if args.out:
+        meta = {"command": "python -m intersection_gym.evaluation " + " ".join(argv if argv is not None else []),
+                "date": date.today().isoformat(), "seeds": [seeds.start, seeds.stop], "config": base.to_dict()}
+        for path in write_results(args.out, records, summaries, meta):
+            print(f"wrote {path}")
+    return 0
+
+
+# -- internals ------------------------------------------------------------------------------------------------------
+def _as_config(value: IntersectionConfig | Mapping[str, Any] | None) -> IntersectionConfig:
+    if isinstance(value, IntersectionConfig):
+        return value
+    return IntersectionConfig.from_dict(value or {})
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        return _json_safe(value.item())
+    return value
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", newline="") as handle:
+            handle.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+if __name__ == "__main__":
+    import sys
+
+    raise SystemExit(main(sys.argv[1:]))

@@ -1,0 +1,116 @@
+"""The evaluation: summary numbers on hand-made episode records, result files, the episode loop and the CLI."""
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from intersection_gym.actions import ACCELERATE, KEEP
+from intersection_gym.evaluation import (
+    TEST_SEEDS,
+    TRAIN_SEEDS,
+    TUNING_SEEDS,
+    SumoDriver,
+    evaluate_decision_maker,
+    main,
+    markdown_table,
+    method_config,
+    summarise,
+    write_results,
+)
+
+
+def record(outcome, travel_time, sudden_brakes=0, min_gap=5.0, mean_gap=20.0, episode_return=1.0, **extra):
+    return {"seed": 0, "outcome": outcome, "route": "left", "travel_time": travel_time, "decisions": 10,
+            "episode_return": episode_return, "min_gap": min_gap, "mean_gap": mean_gap, "mean_speed": 5.0,
+            "sudden_brakes": sudden_brakes, "max_deceleration": 3.0, **extra}
+
+
+RECORDS = [
+    record("success", 10.0, min_gap=2.0, predict_ms=[1.0, 2.0], wall_time=0.5),
+    record("success", 14.0, sudden_brakes=2, min_gap=4.0, predict_ms=[3.0], wall_time=0.5),
+    record("collision", 3.0, sudden_brakes=1, min_gap=0.0, episode_return=-10.0, predict_ms=[4.0], wall_time=0.5),
+    record("timeout", 60.0, min_gap=math.inf, mean_gap=math.inf, predict_ms=[5.0], wall_time=0.5),
+]
+
+
+def test_summary_of_hand_made_records():
+    s = summarise(RECORDS)
+    assert s["episodes"] == 4
+    assert (s["success_rate"], s["collision_rate"], s["timeout_rate"]) == (0.5, 0.25, 0.25)
+    assert s["success_rate_se"] == pytest.approx(math.sqrt(0.25 / 4))
+    assert s["travel_time_mean"] == 12.0 and s["travel_time_std"] == 2.0  # successful episodes only
+    assert s["sudden_brakes"] == 3
+    assert s["min_gap_mean"] == pytest.approx(2.0)  # (2 + 4 + 0) / 3: the empty-road episode has no gap
+    assert s["episode_return_mean"] == pytest.approx(-7.0 / 4)
+    assert s["predict_ms_p50"] == 3.0 and s["episodes_per_s"] == 2.0
+
+
+def test_summary_edge_cases():
+    s = summarise([record("collision", 2.0)])
+    assert math.isnan(s["travel_time_mean"]) and s["collision_rate"] == 1.0 and "predict_ms_p50" not in s
+    with pytest.raises(ValueError):
+        summarise([])
+
+
+def test_markdown_table_and_result_files(tmp_path):
+    summaries = {"rbs": summarise(RECORDS)}
+    table = markdown_table(summaries)
+    assert table.splitlines()[0].startswith("| method |") and "| rbs | 4 | 50.0 ± 25.0 |" in table
+    trajectories = [{**r, "trajectory": [[0.0, 0.0], [1.0, 2.0]]} for r in RECORDS]
+    paths = write_results(tmp_path, {"rbs": trajectories}, summaries, {"command": "test"})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["episodes.csv", "results.json", "summary.csv"]
+    rows = list(csv.DictReader(paths[0].open()))
+    assert len(rows) == 4 and rows[2]["outcome"] == "collision" and rows[0]["method"] == "rbs"
+    payload = json.loads(paths[2].read_text())  # strict JSON: inf became null
+    assert payload["episodes"]["rbs"][3]["min_gap"] is None
+    assert payload["episodes"]["rbs"][0]["trajectory"] == [[0.0, 0.0], [1.0, 2.0]]
+    assert list(csv.DictReader(paths[1].open()))[0]["method"] == "rbs"
+
+
+def test_seed_ranges_are_disjoint():
+    assert TRAIN_SEEDS.stop <= TEST_SEEDS.start
+    assert TUNING_SEEDS.start >= TRAIN_SEEDS.start and TUNING_SEEDS.stop <= TRAIN_SEEDS.stop
+    assert len(TRAIN_SEEDS) * 3 == len(TEST_SEEDS) * 7
+
+
+class Constant:
+    def __init__(self, action):
+        self.action = action
+        self.starts = []
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        self.starts.append(bool(episode_start[0]))
+        return np.int64(self.action), state
+
+
+def test_episode_loop_records_trajectories_and_is_reproducible():
+    policy = Constant(ACCELERATE)
+    first = evaluate_decision_maker(policy, {"ego_route": "right"}, [5, 6], progress=False)
+    again = evaluate_decision_maker(Constant(ACCELERATE), {"ego_route": "right"}, [5], progress=False)
+    assert [r["seed"] for r in first] == [5, 6]
+    for r in first:
+        assert len(r["trajectory"]) == r["decisions"] + 1 == len(r["actions"]) + 1 == len(r["predict_ms"]) + 1
+        assert r["route"] == "right" and set(r["actions"]) == {ACCELERATE}
+    assert first[0]["trajectory"] == again[0]["trajectory"] and first[0]["outcome"] == again[0]["outcome"]
+    assert policy.starts.count(True) == 2  # episode_start marks each episode's first decision
+
+
+def test_expert_is_sumo_driving_the_ego():
+    config = method_config("expert", {"ego_route": "straight"})
+    assert config.ego.control == "sumo"
+    records = evaluate_decision_maker(SumoDriver(config), config, [3], progress=False)
+    assert records[0]["outcome"] == "success" and set(records[0]["actions"]) == {KEEP}
+
+
+def test_cli_writes_results(tmp_path, capsys):
+    assert main(["--methods", "rbs", "expert", "--episodes", "2", "--first-seed", str(TUNING_SEEDS.start),
+                 "--out", str(tmp_path), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "| rbs | 2 |" in out and "| expert | 2 |" in out
+    payload = json.loads((tmp_path / "results.json").read_text())
+    assert payload["meta"]["seeds"] == [TUNING_SEEDS.start, TUNING_SEEDS.start + 2]
+    assert len(payload["episodes"]["rbs"]) == 2
+    assert not list(tmp_path.glob("*.tmp")) and not list(tmp_path.glob(".*"))
