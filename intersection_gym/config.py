@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -159,13 +160,18 @@ def _unknown(key: str, allowed: list[str], where: str) -> ConfigError:
     return ConfigError(f"unknown config key {where}{key!r}{suggestion} Allowed: {', '.join(sorted(allowed))}")
 
 
+_MAX_FLOAT = sys.float_info.max
+
+
 def _check_number(key: str, value: Any, meta: Mapping[str, Any], integer: bool) -> float | int:
     kind = "an integer" if integer else "a number"
     ok_type = isinstance(value, int) if integer else isinstance(value, (int, float))
     if isinstance(value, bool) or not ok_type:
         raise ConfigError(f"{key} = {value!r} has type {type(value).__name__}; expected {kind}")
-    if not math.isfinite(value):
+    if isinstance(value, float) and not math.isfinite(value):  # (ints are finite, and may exceed any float)
         raise ConfigError(f"{key} = {value!r} is not finite; expected {kind}")
+    if not integer and abs(value) > _MAX_FLOAT:
+        raise ConfigError(f"{key} = {value!r} is too large; expected {kind} that fits a float")
     low, high = meta.get("low"), meta.get("high")
     below = low is not None and (value <= low if meta.get("low_open") else value < low)
     if below or (high is not None and value > high):
@@ -174,6 +180,9 @@ def _check_number(key: str, value: Any, meta: Mapping[str, Any], integer: bool) 
         bounds = " and ".join(p for p in (lo, hi) if p)
         raise ConfigError(f"{key} = {value!r} is out of range; expected {kind} {bounds}")
     return value if integer else float(value)
+
+
+_PER_ARM_FIELDS = {"traffic.vehicles_per_hour"}  # a number, or a mapping arm -> number
 
 
 def _check_value(key: str, f: dataclasses.Field, value: Any) -> Any:
@@ -189,9 +198,9 @@ def _check_value(key: str, f: dataclasses.Field, value: Any) -> Any:
         return value
     if isinstance(default, int):
         return _check_number(key, value, meta, integer=True)
-    if isinstance(default, float) and not isinstance(value, Mapping):
+    if isinstance(default, float) and not (key in _PER_ARM_FIELDS and isinstance(value, Mapping)):
         return _check_number(key, value, meta, integer=False)
-    return value  # mappings are checked by their section's _check
+    return value  # mappings are checked by _validate
 
 
 def _check_mapping(key: str, value: Any, allowed: tuple[str, ...], meta: Mapping[str, Any]) -> dict[str, float]:

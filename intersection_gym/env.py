@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 
 from intersection_gym.actions import action_accelerations, discretise_acceleration
-from intersection_gym.backends.base import Backend
+from intersection_gym.backends.base import Backend, SimulatorError
 from intersection_gym.config import ROUTES, ConfigError, IntersectionConfig
 from intersection_gym.episode_summary import EpisodeRecorder
 from intersection_gym.observation import FEATURES, ObservationBuilder, nearest_gap
@@ -114,7 +114,10 @@ class UnsignalisedIntersectionEnv(gym.Env):
     2. Termination (success): the ego arrives ``scenario.exit_length`` (30 m) along its exit arm.
     3. Truncation (failure): ``scenario.time_limit`` (60 s) of simulated time since insertion, i.e. 120 decisions.
 
-    Calling ``step`` after the episode ended raises ``RuntimeError``; call ``reset``.
+    Calling ``step`` after the episode ended raises ``RuntimeError``; call ``reset``. A simulator failure during
+    ``reset`` or ``step`` raises :class:`~intersection_gym.backends.base.SimulatorError` (a ``BackendError``) naming
+    the env, the backend, the decision step and the episode's ``reset`` and simulator seeds; the episode is then
+    over and ``reset()`` starts a fresh simulation (a dead worker process is restarted).
 
     ## Info
 
@@ -163,6 +166,11 @@ class UnsignalisedIntersectionEnv(gym.Env):
         self._episode_config = self.config
         self._recorder: EpisodeRecorder | None = None
         self._done = True
+        # What a failure message needs to name the episode: its reset seed (or the last one given and how many
+        # unseeded resets followed it), the simulator seed, the route and the decision step.
+        self._last_seed: int | None = None
+        self._resets_since_seed = 0
+        self._episode_context: dict[str, Any] = {}
 
     @property
     def feature_names(self) -> tuple[str, ...]:
@@ -170,16 +178,27 @@ class UnsignalisedIntersectionEnv(gym.Env):
         return FEATURES
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if self._backend is None:
+            raise RuntimeError("reset() called on a closed env; create a new one")
         super().reset(seed=seed)
         self._episode_config = self._config_for_episode(options)
+        self._done = True  # until the backend has delivered the first snapshot
         route = self._episode_config.scenario.ego_route
         if route == "random":
             route = ROUTES[int(self.np_random.integers(len(ROUTES)))]
         simulator_seed = int(self.np_random.integers(0, 2**31 - 1))
-        self._snapshot = self._backend.reset(self._episode_config, simulator_seed, route)
+        if seed is not None:
+            self._last_seed, self._resets_since_seed = seed, 0
+        else:
+            self._resets_since_seed += 1
+        self._episode_context = {"seed": seed, "simulator_seed": simulator_seed, "route": route, "decision": 0}
+        try:
+            self._snapshot = self._backend.reset(self._episode_config, simulator_seed, route)
+            observation = self._observer.build(self._snapshot)
+        except Exception as error:
+            raise self._failure("reset", error) from error
         self._recorder = EpisodeRecorder(route=route)
         self._done = False
-        observation = self._observer.build(self._snapshot)
         self._history.clear()
         self._history.extend([observation] * self._history.maxlen)
         info = self._info(self._snapshot, nearest_gap(self._snapshot), rewards=None)
@@ -195,7 +214,13 @@ class UnsignalisedIntersectionEnv(gym.Env):
         config = self._episode_config
         command = None if config.ego.control == "sumo" else float(self._accelerations[int(action)])
         speed_before = self._snapshot.ego.speed
-        snapshot = self._backend.step(command)
+        self._episode_context["decision"] += 1
+        try:
+            snapshot = self._backend.step(command)
+            observation = self._observer.build(snapshot)
+        except Exception as error:
+            self._done = True
+            raise self._failure("step", error) from error
         self._snapshot = snapshot
         gap = nearest_gap(snapshot)
         rewards = reward_terms(snapshot.crashed, snapshot.arrived, snapshot.ego.speed, gap, config)
@@ -203,7 +228,7 @@ class UnsignalisedIntersectionEnv(gym.Env):
         terminated = snapshot.crashed or snapshot.arrived
         truncated = (not terminated) and snapshot.time >= config.scenario.time_limit - 1e-9
         self._recorder.record(reward, snapshot.ego.speed, snapshot.ego.acceleration, gap)
-        self._history.append(self._observer.build(snapshot))
+        self._history.append(observation)
         info = self._info(snapshot, gap, rewards)
         if config.ego.control == "sumo":
             mean_accel = (snapshot.ego.speed - speed_before) / config.simulation.decision_period
@@ -227,12 +252,35 @@ class UnsignalisedIntersectionEnv(gym.Env):
         return self._renderer.render(self._snapshot)
 
     def close(self) -> None:
+        self._done = True
         if getattr(self, "_backend", None) is not None:
             self._backend.close()
             self._backend = None
         super().close()
 
     # -- internals --------------------------------------------------------------------------------------------
+    def _failure(self, during: str, error: Exception) -> SimulatorError:
+        """``error`` from the backend (or a non-finite snapshot it returned) with the episode's context."""
+        from intersection_gym import ENV_ID
+
+        env_id = self.spec.id if self.spec is not None else ENV_ID
+        backend = f"backend {self.config.simulation.backend!r}, {self._backend.description}"
+        c = self._episode_context
+        if c["seed"] is not None:
+            seeded = f"reset(seed={c['seed']})"
+        elif self._last_seed is not None:
+            seeded = (f"reset() without a seed, unseeded reset no. {self._resets_since_seed} after "
+                      f"reset(seed={self._last_seed})")
+        else:
+            seeded = "reset() without a seed (the env was never seeded)"
+        where = "in reset()" if during == "reset" else f"in step() at decision {c['decision']}"
+        message = (f"{env_id} ({backend}): the simulator failed {where} of the episode of {seeded}, simulator seed "
+                   f"{c['simulator_seed']}, route {c['route']!r}; the episode is over, reset() starts a fresh "
+                   f"simulation. Cause: {type(error).__name__}: {error}")
+        return SimulatorError(message, env_id=env_id, backend=self._backend.description, during=during,
+                              decision=c["decision"], seed=c["seed"], simulator_seed=c["simulator_seed"],
+                              route=c["route"])
+
     def _observation(self) -> np.ndarray:
         if self._history.maxlen == 1:
             return self._history[0]

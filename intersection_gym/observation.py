@@ -3,6 +3,12 @@
 Row 0 is the ego; rows 1..N-1 are the nearest background vehicles within ``observation.range`` (by centre
 distance, nearest first); unused rows are all zeros (presence 0). Every feature is scaled and clipped to
 ``[-1, 1]``. ``FEATURES`` names the columns; the env docstring has the table.
+
+Bad numbers: the observation is never NaN. A value that is not finite (NaN, +-inf) in the ego's state, in any
+vehicle's position, or in the heading, speed, acceleration, length or turn signal of a vehicle the observation
+shows raises ``ValueError`` naming the field (silently dropping or clipping it would hide a broken simulator or
+converter); fields the observation does not use (widths, vehicles out of range) are not checked. Finite values,
+however large, give a finite observation: the formulas avoid ``inf - inf`` and the result is clipped.
 """
 
 from __future__ import annotations
@@ -83,10 +89,17 @@ class ObservationBuilder:
         self.space = gym.spaces.Box(-1.0, 1.0, shape=(self.n_rows, len(FEATURES)), dtype=np.float32)
 
     def build(self, snapshot: WorldSnapshot) -> np.ndarray:
+        # Huge finite inputs may overflow to +-inf (then clipped); non-finite ones raise below: no numpy warnings.
+        with np.errstate(over="ignore", invalid="ignore"):
+            return self._build(snapshot)
+
+    def _build(self, snapshot: WorldSnapshot) -> np.ndarray:
         ego, vehicles = snapshot.ego, snapshot.vehicles
         chosen = np.zeros(0, dtype=np.int64)
+        check = 0.0
         if len(vehicles):
             distances = np.linalg.norm(vehicles.positions - ego.position, axis=1)
+            check = distances.sum()
             visible = np.flatnonzero(distances <= self.range)
             chosen = visible[np.argsort(distances[visible], kind="stable")][: self.n_rows - 1]
         # Row 0 is the ego, rows 1.. the chosen vehicles: one vectorised pass over all of them.
@@ -96,22 +109,48 @@ class ObservationBuilder:
         lengths = np.concatenate([[ego.length], vehicles.lengths[chosen]])
         cos, sin = np.cos(headings), np.sin(headings)
         cos_e, sin_e = cos[0], sin[0]
+        cos_rel, sin_rel = cos * cos_e + sin * sin_e, sin * cos_e - cos * sin_e  # of heading - ego heading
         offsets = centres - centres[0]
-        rel_vx, rel_vy = speeds * cos - speeds[0] * cos_e, speeds * sin - speeds[0] * sin_e
         fronts = centres + 0.5 * lengths[:, None] * np.stack([cos, sin], axis=-1)
         n = len(headings)
         obs = np.zeros((self.n_rows, len(FEATURES)), dtype=np.float64)
         obs[:n, 0] = 1.0
         obs[:n, 1] = (offsets[:, 0] * cos_e + offsets[:, 1] * sin_e) / self.range  # ego frame: x forward, y left
         obs[:n, 2] = (offsets[:, 1] * cos_e - offsets[:, 0] * sin_e) / self.range
-        obs[:n, 3] = (rel_vx * cos_e + rel_vy * sin_e) / (2.0 * self.speed_scale)
-        obs[:n, 4] = (rel_vy * cos_e - rel_vx * sin_e) / (2.0 * self.speed_scale)
-        obs[:n, 5] = np.cos(headings - headings[0])
-        obs[:n, 6] = np.sin(headings - headings[0])
+        obs[:n, 3] = (speeds * cos_rel - speeds[0]) / (2.0 * self.speed_scale)  # relative velocity, ego frame
+        obs[:n, 4] = speeds * sin_rel / (2.0 * self.speed_scale)
+        obs[:n, 5] = cos_rel
+        obs[:n, 6] = sin_rel
         obs[:n, 7] = self.geometry.distance_to_junction(fronts, headings) / self.range
         obs[:n, 8] = speeds / self.speed_scale
         obs[:n, 9] = np.concatenate([[ego.acceleration], vehicles.accelerations[chosen]]) / ACCEL_SCALE
         obs[1:n, 10] = vehicles.turn_signals[chosen]
         obs[0, 10] = ROUTE_CODE[ego.route]
         obs[0, 11] = (ego.route_length - ego.route_progress) / self.range
+        # One cheap test for the common case; the precise one (which raises) only when it fails.
+        if not math.isfinite(obs.sum() + check):
+            _check_finite(snapshot, chosen)
         return np.clip(obs, -1.0, 1.0).astype(np.float32)
+
+
+def _check_finite(snapshot: WorldSnapshot, shown: np.ndarray) -> None:
+    """Raise ``ValueError`` for the first value the observation uses that is not finite (see the module docstring);
+    return if there is none (the fast test failed on an overflow of huge finite values)."""
+    ego, vehicles = snapshot.ego, snapshot.vehicles
+    for name in ("position", "heading", "speed", "acceleration", "length", "route_progress", "route_length"):
+        value = np.asarray(getattr(ego, name), dtype=np.float64)
+        if not np.isfinite(value).all():
+            raise ValueError(f"snapshot.ego.{name} = {getattr(ego, name)!r} is not finite; the observation "
+                             "needs finite numbers (a simulator or converter produced NaN/inf)")
+    fields = {"positions": np.arange(len(vehicles))}  # every position decides who is in range
+    fields.update({name: shown for name in ("headings", "speeds", "accelerations", "lengths", "turn_signals")})
+    for name, rows in fields.items():
+        if len(rows) == 0:
+            continue
+        values = np.asarray(getattr(vehicles, name), dtype=np.float64)[rows]
+        bad = ~np.isfinite(values.reshape(len(rows), -1)).all(axis=1)
+        if bad.any():
+            i = int(rows[np.flatnonzero(bad)[0]])
+            raise ValueError(f"snapshot.vehicles.{name}[{i}] (vehicle {vehicles.ids[i]!r}) = "
+                             f"{getattr(vehicles, name)[i]!r} is not finite; the observation needs finite numbers "
+                             "(a simulator or converter produced NaN/inf)")

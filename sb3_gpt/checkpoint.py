@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 from gymnasium import spaces
-from safetensors import SafetensorError
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
 from sb3_gpt.model import GPT, GPTConfig
@@ -162,10 +162,16 @@ def load_checkpoint(
     if not path.is_file():
         raise FileNotFoundError(f"GPT checkpoint is missing {WEIGHTS_FILE}: {path}")
     try:
+        _check_sizes(config, _tensor_shapes(path), directory / CONFIG_FILE, path)
         state = load_file(str(path), device=str(device))
     except (SafetensorError, OSError, ValueError) as e:
+        if isinstance(e, CheckpointError):
+            raise
         raise CheckpointError(f"{path} is not a readable safetensors file (corrupt or truncated?): {e}") from e
-    model = GPT(config).to(device)
+    try:
+        model = GPT(config).to(device)
+    except (RuntimeError, MemoryError) as e:  # e.g. sizes too large to allocate
+        raise CheckpointError(f"{directory / CONFIG_FILE}: cannot build the model it describes: {e}") from e
     try:
         model.load_state_dict(state, strict=True)
     except RuntimeError as e:
@@ -204,6 +210,31 @@ def check_spaces(
     if action_space is not None:
         if not isinstance(action_space, spaces.Discrete) or int(action_space.n) != config.n_actions:
             raise ValueError(f"{where} expects actions Discrete({config.n_actions}), got {action_space!r}")
+
+
+def _tensor_shapes(path: Path) -> dict[str, tuple[int, ...]]:
+    """Names and shapes from the safetensors header, reading no tensor data."""
+    with safe_open(str(path), framework="pt") as handle:
+        return {name: tuple(handle.get_slice(name).get_shape()) for name in handle.keys()}
+
+
+def _check_sizes(config: GPTConfig, shapes: dict[str, tuple[int, ...]], config_path: Path, weights_path: Path) -> None:
+    """Refuse a config that cannot describe the weights before building (and allocating) the model it describes: a
+    corrupt or hostile ``config.json`` could otherwise ask for millions of layers or huge widths. Every layer has at
+    least one tensor, and each width (``d_model``, the MLP width, ``n_actions``, ``context_length``) is the size of
+    some tensor dimension; the exact match is checked once the weights are loaded."""
+    layers = config.n_layers + (config.entity_layers if config.vehicle_attention else 0)
+    if layers > len(shapes):
+        raise CheckpointError(f"{config_path} asks for {layers} layers but {weights_path} holds only {len(shapes)} "
+                              "tensors; the config does not describe these weights (corrupt config?)")
+    dims = {d for shape in shapes.values() for d in shape}
+    widths = {"d_model": config.d_model, "n_actions": config.n_actions, "context_length": config.context_length}
+    if layers or not config.vehicle_attention:  # some block (or the flat encoder) has an MLP
+        widths["d_model * mlp_ratio"] = config.d_model * config.mlp_ratio
+    missing = {name: value for name, value in widths.items() if value not in dims}
+    if missing:
+        raise CheckpointError(f"{config_path} gives {missing}, but no tensor of {weights_path} has a dimension of that "
+                              "size; the config does not describe these weights (corrupt config?)")
 
 
 def _box_summary(space: spaces.Box) -> dict[str, Any]:

@@ -13,6 +13,22 @@ class BackendError(RuntimeError):
     """The simulator failed or cannot do what was asked."""
 
 
+class SimulatorError(BackendError):
+    """The simulator failed during an episode's ``reset`` or ``step``; raised by the env with the context.
+
+    The message names the env id, the backend, the call and decision step, the ``reset`` seed and the simulator
+    seed of the episode, then the original error (also chained as ``__cause__``). The same facts are attributes
+    (``env_id``, ``backend``, ``during``, ``decision``, ``seed``, ``simulator_seed``, ``route``) for code that
+    handles the failure, e.g. a training loop that logs it and resets. The episode is over: ``step`` raises until
+    ``reset()``, which starts a fresh simulation (SUMO reloads; a dead worker process is restarted).
+    """
+
+    def __init__(self, message: str, **context: object) -> None:
+        super().__init__(message)
+        for name, value in context.items():  # plain attributes: the exception pickles (vector-env workers)
+            setattr(self, name, value)
+
+
 class Backend(ABC):
     """A simulator behind the env. The env calls ``reset`` once per episode, then ``step`` once per decision.
 
@@ -20,6 +36,11 @@ class Backend(ABC):
     """
 
     geometry: IntersectionGeometry
+
+    @property
+    def description(self) -> str:
+        """Which simulator runs where, for error messages."""
+        return f"{type(self).__name__} in this process"
 
     @abstractmethod
     def reset(self, config: IntersectionConfig, seed: int, route: str) -> WorldSnapshot:

@@ -4,11 +4,17 @@ The worker is started with the ``spawn`` method (no inherited simulator or torch
 time over a pipe; snapshots are small numpy arrays, so one round trip per decision costs tens of microseconds.
 An exception in the worker is re-raised here as :class:`BackendError` with the worker's traceback; a worker that
 died raises :class:`BackendError` too.
+
+Recovery: ``reset`` starts a new worker when the old one is dead (killed, crashed) or when an earlier call never
+got its reply (interrupted, e.g. by ``KeyboardInterrupt``: the late reply would otherwise answer the next call).
+Each worker's temporary files live in a directory this side creates and removes, so a killed worker leaves none.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import shutil
+import tempfile
 import traceback
 from typing import Any
 
@@ -17,7 +23,8 @@ from intersection_gym.config import IntersectionConfig
 from intersection_gym.snapshot import WorldSnapshot
 
 
-def _serve(connection: Any, backend_class: type[Backend], config: IntersectionConfig) -> None:
+def _serve(connection: Any, backend_class: type[Backend], config: IntersectionConfig, tmpdir: str) -> None:
+    tempfile.tempdir = tmpdir  # the backend's temporary files go where the parent can remove them
     backend = None
     try:
         backend = backend_class(config)
@@ -37,20 +44,77 @@ def _serve(connection: Any, backend_class: type[Backend], config: IntersectionCo
     finally:
         if backend is not None:
             backend.close()
+        shutil.rmtree(tmpdir, ignore_errors=True)
 
 
 class ProcessBackend(Backend):
     """``backend_class(config)`` living in a worker process; same methods, same results."""
 
     def __init__(self, backend_class: type[Backend], config: IntersectionConfig) -> None:
-        context = mp.get_context("spawn")
-        self._connection, child = context.Pipe()
-        self._process = context.Process(target=_serve, args=(child, backend_class, config), daemon=True,
-                                        name=f"intersection_gym-{backend_class.__name__}")
-        self._process.start()
-        child.close()
+        self._backend_class, self._config = backend_class, config
         self._closed = False
-        self.geometry = self._receive("start")
+        self._process: mp.process.BaseProcess | None = None
+        self._start()
+
+    @property
+    def description(self) -> str:
+        return f"{self._backend_class.__name__} in worker process {self._pid}"
+
+    def reset(self, config: IntersectionConfig, seed: int, route: str) -> WorldSnapshot:
+        if self._closed:
+            raise BackendError("'reset' called on a closed backend")
+        if self._process is None or self._in_flight is not None or not self._process.is_alive():
+            self._stop()
+            self._start()
+        return self._call("reset", config, seed, route)
+
+    def step(self, acceleration: float | None) -> WorldSnapshot:
+        if self._in_flight is not None:
+            raise BackendError(f"an earlier {self._in_flight!r} call to the backend worker (pid {self._pid}) "
+                               "got no reply (interrupted?); call reset(), which starts a new worker")
+        return self._call("step", acceleration)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        try:
+            if self._process is not None and self._process.is_alive() and self._in_flight is None:
+                self._call("close")
+        except BackendError:
+            pass
+        finally:
+            self._closed = True
+            self._stop()
+
+    # -- internals --------------------------------------------------------------------------------------------
+    def _start(self) -> None:
+        context = mp.get_context("spawn")
+        self._tmpdir = tempfile.mkdtemp(prefix="intersection_gym_worker_")
+        self._connection, child = context.Pipe()
+        self._process = context.Process(target=_serve, args=(child, self._backend_class, self._config, self._tmpdir),
+                                        daemon=True, name=f"intersection_gym-{self._backend_class.__name__}")
+        self._process.start()
+        self._pid = self._process.pid
+        child.close()
+        self._in_flight: str | None = "start"
+        try:
+            self.geometry = self._receive("start")
+        except BaseException:
+            self._stop()
+            raise
+
+    def _stop(self) -> None:
+        """End the worker (it exits by itself after ``close`` or at the end of the pipe) and remove its files."""
+        if self._process is None:
+            return
+        self._connection.close()
+        self._process.join(timeout=5)
+        if self._process.is_alive():
+            self._process.kill()
+            self._process.join()
+        self._process.close()  # its sentinel file descriptor
+        self._process = None
+        shutil.rmtree(self._tmpdir, ignore_errors=True)
 
     def _receive(self, method: str) -> Any:
         try:
@@ -61,8 +125,9 @@ class ProcessBackend(Backend):
             if method == "start":
                 hint = (" (a worker is started with multiprocessing's 'spawn', which re-imports the main script: "
                         "protect a script's top-level code with `if __name__ == \"__main__\":`)")
-            raise BackendError(f"the backend worker process (pid {self._process.pid}) died during {method!r}; "
+            raise BackendError(f"the backend worker process (pid {self._pid}) died during {method!r}; "
                                f"exit code {self._process.exitcode}{hint}") from error
+        self._in_flight = None
         if status == "error":
             raise BackendError(f"the backend worker failed during {method!r}: {value}")
         return value
@@ -70,30 +135,9 @@ class ProcessBackend(Backend):
     def _call(self, method: str, *args: Any) -> Any:
         if self._closed:
             raise BackendError(f"{method!r} called on a closed backend")
+        self._in_flight = method
         try:
             self._connection.send((method, args))
         except (BrokenPipeError, OSError) as error:
-            raise BackendError(f"the backend worker process (pid {self._process.pid}) is gone") from error
+            raise BackendError(f"the backend worker process (pid {self._pid}) is gone") from error
         return self._receive(method)
-
-    def reset(self, config: IntersectionConfig, seed: int, route: str) -> WorldSnapshot:
-        return self._call("reset", config, seed, route)
-
-    def step(self, acceleration: float | None) -> WorldSnapshot:
-        return self._call("step", acceleration)
-
-    def close(self) -> None:
-        if self._closed:
-            return
-        try:
-            if self._process.is_alive():
-                self._call("close")
-        except BackendError:
-            pass
-        finally:
-            self._closed = True
-            self._connection.close()
-            self._process.join(timeout=5)
-            if self._process.is_alive():
-                self._process.kill()
-                self._process.join()

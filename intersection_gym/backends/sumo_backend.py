@@ -126,12 +126,14 @@ class SumoBackend(Backend):
 
     def close(self) -> None:
         global _claim
-        if self._started:
-            libsumo.close()
-            self._started = False
-        if _claim == (os.getpid(), id(self)):
-            _claim = None
-        shutil.rmtree(self._workdir, ignore_errors=True)
+        try:
+            if self._started:
+                self._started = False
+                libsumo.close()
+        finally:  # the claim and the files go even if libsumo fails to close
+            if _claim == (os.getpid(), id(self)):
+                _claim = None
+            shutil.rmtree(self._workdir, ignore_errors=True)
 
     # -- internals --------------------------------------------------------------------------------------------
     def _load(self, seed: int) -> None:

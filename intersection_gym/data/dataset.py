@@ -29,9 +29,14 @@ only when complete (an exception removes it; a killed process leaves only ``.DIR
 accepts). Loading never executes code from the files: ``metadata.json`` is JSON, the episodes are plain HDF5
 datasets read through ``h5py`` (which never unpickles), the spaces are Minari's JSON serialisation, and the loader
 refuses a dataset whose metadata lacks its spaces (Minari would then ``gym.make`` the ``env_spec`` stored in the
-file to learn them, importing whatever entry point the file names). Nothing here calls
+file to learn them, importing whatever entry point the file names) or whose env specs name an entry point other
+than this package's env (which ``recover_environment`` would import). Nothing here calls
 ``recover_environment``; ``dataset.recover_environment(eval_env=True)`` is the user's explicit choice and builds
 the agent-controlled env of the config in the metadata.
+
+Damaged files give a :class:`DatasetError` naming the file: ``metadata.json`` that is not UTF-8 JSON of this
+format, a ``main_data.hdf5`` that is not HDF5, is truncated or lacks an episode, and, when episodes are loaded,
+arrays that do not fit the stored spaces (observations outside the space or not finite, actions out of range).
 """
 
 from __future__ import annotations
@@ -207,7 +212,7 @@ def write_dataset(
             dataset.storage.update_episode_metadata(per_episode, range(len(episodes)))
             dataset.storage.update_metadata({METADATA_KEY: ours})
         built = staging / dataset_id
-        _validate_raw(_read_raw(built / "data"), built)
+        _validate_raw(_read_raw(built / "data"), built / "data" / "metadata.json")
         _replace(built, path)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
@@ -224,29 +229,47 @@ def load_dataset(path: str | os.PathLike):
     import minari
 
     data_dir = _data_dir(path)
-    _validate_raw(_read_raw(data_dir), path)
-    return minari.MinariDataset(str(data_dir))
+    ours = _validate_raw(_read_raw(data_dir), data_dir / "metadata.json")
+    _check_hdf5(data_dir / "main_data.hdf5", ours["total_episodes"])
+    try:
+        return minari.MinariDataset(str(data_dir))
+    except (ValueError, TypeError, KeyError, AssertionError) as error:  # json.JSONDecodeError is a ValueError
+        raise DatasetError(f"{data_dir / 'metadata.json'}: Minari cannot read it ({type(error).__name__}: "
+                           f"{error})") from error
 
 
 def read_metadata(path: str | os.PathLike) -> dict[str, Any]:
     """Our metadata of the dataset at ``path``: ``source``, ``created``, ``packages``, ``env_config``, ``split``
     (``train``/``test`` episode indices), and what the writer added (expert, seeds, files, figures)."""
     data_dir = _data_dir(path)
-    return _validate_raw(_read_raw(data_dir), path)
+    return _validate_raw(_read_raw(data_dir), data_dir / "metadata.json")
 
 
 def episode_metadata(path: str | os.PathLike, indices: Sequence[int] | None = None) -> list[dict[str, Any]]:
     """Per-episode attributes (``group``, ``seed`` and what the writer added), as plain Python values."""
     storage = load_dataset(path).storage
     indices = range(storage.total_episodes) if indices is None else indices
-    return [{k: _plain(v) for k, v in m.items()} for m in storage.get_episode_metadata(indices)]
+    with _reading(storage.data_path / "main_data.hdf5"):
+        return [{k: _plain(v) for k, v in m.items()} for m in storage.get_episode_metadata(indices)]
 
 
 def load_episodes(path: str | os.PathLike, indices: Sequence[int] | None = None) -> list:
     """Episodes (``minari.EpisodeData``: ``.observations``, ``.actions``, ``.rewards``, ``.infos`` ...), all of
-    them or those at ``indices``."""
+    them or those at ``indices``, each checked against the stored spaces.
+
+    :raises DatasetError: naming ``main_data.hdf5`` and the episode, if one cannot be read or does not fit
+    """
     dataset = load_dataset(path)
-    return list(dataset.iterate_episodes(None if indices is None else list(indices)))
+    indices = list(range(dataset.total_episodes) if indices is None else indices)
+    file = dataset.storage.data_path / "main_data.hdf5"
+    with _reading(file):
+        episodes = list(dataset.iterate_episodes(indices))
+    for i, episode in zip(indices, episodes):
+        try:
+            _check_episode(episode, i, dataset.observation_space, dataset.action_space)
+        except DatasetError as error:
+            raise DatasetError(f"{file}: {error} (corrupt file?)") from error
+    return episodes
 
 
 def load_split(path: str | os.PathLike, split: str) -> list:
@@ -340,14 +363,19 @@ def _data_dir(path: str | os.PathLike) -> Path:
 
 
 def _read_raw(data_dir: Path) -> dict[str, Any]:
+    path = data_dir / "metadata.json"
     try:
-        return json.loads((data_dir / "metadata.json").read_text())
-    except (OSError, json.JSONDecodeError) as error:
-        raise DatasetError(f"{data_dir / 'metadata.json'} is not readable JSON: {error}") from error
+        raw = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise DatasetError(f"{path} is not readable UTF-8 JSON: {error}") from error
+    if not isinstance(raw, dict):
+        raise DatasetError(f"{path} holds a JSON {type(raw).__name__}; expected an object (Minari's metadata)")
+    return raw
 
 
 def _validate_raw(raw: dict[str, Any], path: Any) -> dict[str, Any]:
-    """Check Minari's raw metadata and return ours; refuses anything a complete write of ours would not leave."""
+    """Check Minari's raw metadata (from the file ``path``) and return ours; refuses anything a complete write of
+    ours would not leave."""
     ours = raw.get(METADATA_KEY)
     if not isinstance(ours, dict) or ours.get("format_version") != FORMAT_VERSION:
         raise DatasetError(f"{path}: not an intersection_gym dataset of format version {FORMAT_VERSION} "
@@ -357,12 +385,68 @@ def _validate_raw(raw: dict[str, Any], path: Any) -> dict[str, Any]:
     if not isinstance(raw.get("observation_space"), str) or not isinstance(raw.get("action_space"), str):
         raise DatasetError(f"{path}: metadata.json lacks the serialised observation/action spaces; refusing to let "
                            "Minari build an env from the file to learn them")
-    split = ours.get("split", {})
-    n = ours.get("total_episodes")
-    if raw.get("total_episodes") != n or sorted(split.get("train", []) + split.get("test", [])) != list(range(n or 0)):
+    for key in ("env_spec", "eval_env_spec"):
+        _check_env_spec(raw.get(key), f"{path}: {key}")
+    split, n = ours.get("split"), ours.get("total_episodes")
+    train, test = (split.get("train"), split.get("test")) if isinstance(split, dict) else (None, None)
+    if not (_is_index_list(train) and _is_index_list(test) and _is_index_list([n])):
+        shown = {k: type(v).__name__ for k, v in split.items()} if isinstance(split, dict) else type(split).__name__
+        raise DatasetError(f"{path}: {METADATA_KEY}.total_episodes = {n!r}, split {shown}; expected a count and "
+                           "'train'/'test' lists of episode indices (non-negative integers)")
+    if raw.get("total_episodes") != n or sorted(train + test) != list(range(n)):
         raise DatasetError(f"{path}: episode counts disagree (Minari {raw.get('total_episodes')}, ours {n}, split "
-                           f"{len(split.get('train', []))}+{len(split.get('test', []))}); incomplete write?")
+                           f"{len(train)}+{len(test)}); incomplete write?")
     return ours
+
+
+def _is_index_list(values: Any) -> bool:
+    return isinstance(values, list) and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0
+                                            for v in values)
+
+
+def _check_env_spec(text: Any, where: str) -> None:
+    """An env spec in the file may only name this package's env, without extra wrappers: ``recover_environment``
+    (and Minari, when spaces are missing) imports the entry points it names."""
+    if text is None:
+        return
+    from intersection_gym import ENV_ID
+
+    entry_point = "intersection_gym.env:UnsignalisedIntersectionEnv"
+    try:
+        spec = json.loads(text) if isinstance(text, str) else None
+    except json.JSONDecodeError:
+        spec = None
+    if not isinstance(spec, dict) or spec.get("id") != ENV_ID or spec.get("entry_point") != entry_point or \
+            spec.get("additional_wrappers"):
+        shown = text if not isinstance(text, str) or len(text) < 300 else text[:300] + "..."
+        raise DatasetError(f"{where} = {shown!r}; expected the spec of {ENV_ID} (entry point {entry_point!r}, no "
+                           "additional wrappers): refusing a dataset whose env spec names other code to import")
+
+
+def _check_hdf5(file: Path, n_episodes: int) -> None:
+    """``main_data.hdf5`` opens as HDF5 (HDF5 detects truncation on opening) and has every episode's group (a
+    missing or damaged array inside one is reported when the episodes are read)."""
+    import h5py
+
+    with _reading(file):
+        with h5py.File(file, "r") as handle:
+            groups = set(handle.keys())
+    missing = [i for i in range(n_episodes) if f"episode_{i}" not in groups]
+    if missing:
+        raise DatasetError(f"{file}: {len(missing)} of the {n_episodes} episodes in metadata.json are missing "
+                           f"(first: episode_{missing[0]}); corrupt or incomplete file?")
+
+
+@contextlib.contextmanager
+def _reading(file: Path) -> Iterator[None]:
+    """Errors of h5py / Minari while reading ``file`` as :class:`DatasetError` naming it."""
+    try:
+        yield
+    except DatasetError:
+        raise
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError, AssertionError) as error:  # Minari asserts
+        raise DatasetError(f"{file} cannot be read (truncated or corrupt?): {type(error).__name__}: {error}") \
+            from error
 
 
 def _package_versions() -> dict[str, str | None]:

@@ -52,6 +52,8 @@ from intersection_gym.data.trajectories import (
     file_digest,
     format_error,
     hold_heading,
+    read_csv,
+    read_header,
     speed_and_acceleration,
     track_blocks,
     tracks_to_episodes,
@@ -103,7 +105,7 @@ def read_tracks(path: str | Path, *, sigma_speed: float = SIGMA_SPEED) -> pd.Dat
         raise format_error(path, "header", f"column {diff + 1} is {found!r} where {wanted!r} belongs (header "
                            f"{','.join(header)})", f"{','.join(VEHICLE_COLUMNS)} (vehicle_tracks) or "
                            f"{','.join(PEDESTRIAN_COLUMNS)} (pedestrian_tracks)")
-    table = pd.read_csv(path, dtype={"track_id": str, "agent_type": str}, keep_default_na=True)
+    table = read_csv(path, dtype={"track_id": str, "agent_type": str}, keep_default_na=True)
     if len(table) == 0:
         raise format_error(path, "rows", "the file has a header but no data rows", "one row per agent and frame")
     if table["track_id"].isna().any():
@@ -254,11 +256,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 # -- internals ------------------------------------------------------------------------------------------------
 def _header(path: Path) -> tuple[str, ...]:
-    try:
-        with open(path, encoding="utf-8") as handle:
-            first = handle.readline()
-    except OSError as error:
-        raise format_error(path, "file", f"cannot be read ({error})", "a readable CSV file") from error
+    first = read_header(path)
     if not first.strip():
         raise format_error(path, "header", "the file is empty", ",".join(VEHICLE_COLUMNS))
     return tuple(name.strip() for name in first.strip().split(","))

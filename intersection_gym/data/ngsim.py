@@ -57,6 +57,8 @@ from intersection_gym.data.trajectories import (
     format_error,
     gaussian_smooth,
     hold_heading,
+    read_csv,
+    read_header,
     speed_and_acceleration,
     track_blocks,
     tracks_to_episodes,
@@ -90,7 +92,7 @@ def read_tracks(path: str | Path, *, location: str | None = None, int_id: int | 
     path = Path(path)
     _check_header(path)
     # Only the used columns: the public file has about 11.8 million rows of 25 columns.
-    table = pd.read_csv(path, usecols=[*_USED, "Location"], dtype={"Location": str}, low_memory=False)
+    table = read_csv(path, usecols=[*_USED, "Location"], dtype={"Location": str}, low_memory=False)
     if len(table) == 0:
         raise format_error(path, "rows", "the file has a header but no data rows", "one row per vehicle and frame")
     table["_line"] = np.arange(len(table)) + 2
@@ -279,11 +281,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 # -- internals ------------------------------------------------------------------------------------------------
 def _check_header(path: Path) -> None:
-    try:
-        with open(path, encoding="utf-8") as handle:
-            header = tuple(name.strip() for name in handle.readline().strip().split(","))
-    except OSError as error:
-        raise format_error(path, "file", f"cannot be read ({error})", "a readable CSV file") from error
+    header = tuple(name.strip() for name in read_header(path).strip().split(","))
     if header != COLUMNS:
         missing = [c for c in COLUMNS if c not in header]
         extra = [c for c in header if c not in COLUMNS]

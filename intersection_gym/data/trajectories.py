@@ -401,6 +401,48 @@ def format_error(path: str | Path, where: str, problem: str, expected: str) -> T
     return TrajectoryFormatError(f"{path}: {where}: {problem}; expected {expected}")
 
 
+# -- reading recordings ---------------------------------------------------------------------------------------
+CSV_ENCODING = "utf-8-sig"  # UTF-8 (so ASCII), with or without the byte-order mark spreadsheet programs write
+
+
+def read_header(path: str | Path) -> str:
+    """The first line of a recording, or a :class:`TrajectoryFormatError` naming the file."""
+    try:
+        with open(path, encoding=CSV_ENCODING) as handle:
+            return handle.readline()
+    except UnicodeDecodeError as error:
+        raise _not_utf8(path, error) from error
+    except OSError as error:
+        raise format_error(path, "file", f"cannot be read ({error})", "a readable CSV file") from error
+
+
+def read_csv(path: str | Path, **kwargs: Any) -> pd.DataFrame:
+    """``pandas.read_csv`` of a recording; undecodable text, rows that are not CSV and a last row cut short (no line
+    break at the end of the file: truncated?) are :class:`TrajectoryFormatError` naming the file."""
+    try:
+        table = pd.read_csv(path, encoding=CSV_ENCODING, **kwargs)
+    except UnicodeDecodeError as error:
+        raise _not_utf8(path, error) from error
+    except (pd.errors.ParserError, pd.errors.EmptyDataError) as error:
+        raise format_error(path, "rows", f"not readable as CSV ({str(error).strip()})",
+                           "comma-separated rows with the header's columns") from error
+    with open(path, "rb") as handle:
+        handle.seek(0, 2)
+        size = handle.tell()
+        handle.seek(max(size - 1, 0))
+        last = handle.read(1)
+    if len(table) and last not in (b"\n", b"\r"):
+        raise format_error(path, f"line {len(table) + 1}", "the file does not end with a line break, so its last row "
+                           "may be cut short (a truncated download or copy?)",
+                           "complete rows, each ending with a line break (add one at the end if the file is complete)")
+    return table
+
+
+def _not_utf8(path: str | Path, error: UnicodeDecodeError) -> TrajectoryFormatError:
+    return format_error(path, "file", f"is not UTF-8 text (byte {error.start}: {error.reason}; UTF-16 or Latin-1?)",
+                        "a UTF-8 (or ASCII) CSV file: re-save it as UTF-8")
+
+
 def check_finite(path: str | Path, frame: pd.DataFrame, columns: Mapping[str, str], *, allow_missing=None) -> None:
     """Every value of ``columns`` (name -> what it should be) is a finite number, else a
     :class:`TrajectoryFormatError` naming the first bad line. ``allow_missing``: a boolean row mask where empty

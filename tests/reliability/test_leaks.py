@@ -1,0 +1,103 @@
+"""Creating and closing envs leaves no processes, file descriptors or temporary files behind; close() is idempotent."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from multiprocessing import resource_tracker
+
+import gymnasium as gym
+import pytest
+
+from tests.reliability.conftest import child_processes, open_fds, process_exists
+
+N_ENVS = {"in_process": 12, "subprocess": 8}  # 20 envs in all (a worker takes about 1 s to start)
+
+
+@pytest.fixture
+def private_tmp(tmp_path, monkeypatch):
+    """The envs' temporary files go to an empty directory of their own (spawned workers get it from TMPDIR)."""
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    return tmp_path
+
+
+@pytest.mark.parametrize("isolation", ["in_process", "subprocess"])
+def test_creating_and_closing_envs_leaks_nothing(isolation, private_tmp):
+    resource_tracker.ensure_running()  # multiprocessing's one helper per process, started by the first worker
+    env = gym.make("UnsignalisedIntersection-v0", isolation=isolation)  # imports and first start outside the count
+    env.close()
+    children, fds = child_processes(), open_fds()
+    workers = []
+    for i in range(N_ENVS[isolation]):
+        env = gym.make("UnsignalisedIntersection-v0", isolation=isolation)
+        env.reset(seed=i)
+        env.step(2)
+        process = getattr(env.unwrapped._backend, "_process", None)
+        workers.append(process.pid if process is not None else None)
+        env.close()
+        env.close()  # twice is safe
+    deadline = time.monotonic() + 5
+    while child_processes() != children and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert child_processes() == children
+    assert open_fds() <= fds
+    assert list(private_tmp.iterdir()) == []
+    if isolation == "subprocess":
+        assert all(pid is not None and not process_exists(pid) for pid in workers)
+
+
+def test_close_is_safe_in_any_state(private_tmp):
+    never_reset = gym.make("UnsignalisedIntersection-v0", isolation="subprocess")
+    never_reset.close()
+    never_reset.close()
+    mid_episode = gym.make("UnsignalisedIntersection-v0", isolation="subprocess")
+    mid_episode.reset(seed=0)
+    mid_episode.step(1)
+    worker = mid_episode.unwrapped._backend._process
+    worker.kill()  # a dead worker
+    worker.join()
+    mid_episode.close()
+    mid_episode.close()
+    with pytest.raises(RuntimeError, match="closed env"):
+        mid_episode.reset(seed=0)
+    highway = gym.make("UnsignalisedIntersection-v0", backend="highway")
+    highway.close()
+    highway.close()
+    assert list(private_tmp.iterdir()) == []
+
+
+WORKER_OWNER = """
+import gymnasium as gym, os, sys, time
+import intersection_gym
+if __name__ == "__main__":
+    env = gym.make("UnsignalisedIntersection-v0", isolation="subprocess")
+    env.reset(seed=0)
+    print(env.unwrapped._backend._process.pid, flush=True)
+    os._exit(1) if sys.argv[1] == "exit" else time.sleep(60)
+"""
+
+
+@pytest.mark.parametrize("how", ["exit", "kill"])
+def test_a_worker_does_not_outlive_its_env_process(how, tmp_path):
+    """A worker whose parent dies without closing (os._exit, SIGKILL) sees its pipe end and exits."""
+    script = tmp_path / "owner.py"
+    script.write_text(WORKER_OWNER)
+    owner = subprocess.Popen([sys.executable, str(script), how], stdout=subprocess.PIPE, text=True,
+                             cwd=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+    try:
+        worker = int(owner.stdout.readline())
+        if how == "kill":
+            owner.kill()
+        owner.wait(timeout=20)
+        deadline = time.monotonic() + 10
+        while process_exists(worker) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not process_exists(worker)
+    finally:
+        if owner.poll() is None:
+            owner.kill()
+            owner.wait()
