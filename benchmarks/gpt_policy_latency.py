@@ -21,6 +21,8 @@ from gymnasium import spaces
 from sb3_gpt import GPTConfig, GPTQPolicy
 
 CASES = [  # (N, F, K, d_model)
+    (8, 12, 1, 64),  # UnsignalisedIntersection-v0's default observation
+    (8, 12, 4, 64),
     (4, 5, 3, 32),
     (16, 10, 1, 64),
     (16, 10, 8, 64),
