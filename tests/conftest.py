@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gymnasium as gym
+import numpy as np
 
 import intersection_gym  # noqa: F401 - registers the env
 
@@ -24,3 +25,23 @@ def outcome_rates(env: gym.Env, action: int, seeds: range) -> dict[str, float]:
     for seed in seeds:
         counts[run_episode(env, action, seed)[-1][4]["episode_summary"]["outcome"]] += 1
     return {k: v / len(seeds) for k, v in counts.items()}
+
+
+SCRIPTED_ACTIONS = [2, 2, 1, 0, 0, 1, 2, 2, 2, 1] * 10
+
+
+def run_scripted(env: gym.Env, seed: int):
+    """One episode with the fixed action sequence ``SCRIPTED_ACTIONS`` (cycled)."""
+    step = iter(range(10_000))
+    return run_episode(env, seed=seed, policy=lambda obs: SCRIPTED_ACTIONS[next(step) % len(SCRIPTED_ACTIONS)])
+
+
+def assert_same_episode(a, b) -> None:
+    """Two runs of :func:`run_episode` gave identical observations, rewards, flags and infos."""
+    assert len(a) == len(b)
+    for (obs_a, r_a, te_a, tr_a, info_a), (obs_b, r_b, te_b, tr_b, info_b) in zip(a, b):
+        np.testing.assert_array_equal(obs_a, obs_b)
+        assert (r_a, te_a, tr_a) == (r_b, te_b, tr_b)
+        assert info_a.keys() == info_b.keys()
+        for key in info_a:
+            np.testing.assert_equal(info_a[key], info_b[key])

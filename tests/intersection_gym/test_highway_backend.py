@@ -21,11 +21,10 @@ from intersection_gym.backends.sumo_demand import exit_arm as sumo_exit_arm
 from intersection_gym.config import ARMS as HIGHWAY_ARMS
 from intersection_gym.config import ROUTES, ConfigError, IntersectionConfig
 from intersection_gym.geometry import ROUTE_CODE
-from tests.conftest import outcome_rates, run_episode
+from tests.conftest import assert_same_episode, outcome_rates, run_episode, run_scripted
 
 ENV_ID = "UnsignalisedIntersection-v0"
 BACKENDS = ("sumo", "highway")
-ACTIONS = [2, 2, 1, 0, 0, 1, 2, 2, 2, 1] * 10
 # highway-env's classes whose class attributes its envs (or a careless backend) could change process-wide.
 HIGHWAY_CLASSES = (Vehicle, ControlledVehicle, MDPVehicle, IDMVehicle, LinearVehicle, Road, RegulatedRoad, RoadNetwork,
                    AbstractLane)
@@ -43,21 +42,6 @@ def restore_highway_classes():
     for cls, attributes in saved.items():
         for name, value in attributes.items():
             setattr(cls, name, value)
-
-
-def _scripted(env, seed):
-    step = iter(range(10_000))
-    return run_episode(env, seed=seed, policy=lambda obs: ACTIONS[next(step) % len(ACTIONS)])
-
-
-def _assert_same(a, b):
-    assert len(a) == len(b)
-    for (obs_a, r_a, te_a, tr_a, info_a), (obs_b, r_b, te_b, tr_b, info_b) in zip(a, b):
-        np.testing.assert_array_equal(obs_a, obs_b)
-        assert (r_a, te_a, tr_a) == (r_b, te_b, tr_b)
-        assert info_a.keys() == info_b.keys()
-        for key in info_a:
-            np.testing.assert_equal(info_a[key], info_b[key])
 
 
 # -- the Gymnasium / SB3 contract ---------------------------------------------------------------------------------
@@ -79,13 +63,13 @@ def test_same_seed_same_episode_across_runs_and_instances():
     for _ in range(2):
         env = gym.make(ENV_ID, backend="highway", traffic={"vehicles_per_hour": 400})
         try:
-            runs.append([_scripted(env, 3), _scripted(env, 4), _scripted(env, 3)])
+            runs.append([run_scripted(env, 3), run_scripted(env, 4), run_scripted(env, 3)])
         finally:
             env.close()
     (first, other, again), (first_b, other_b, _) = runs
-    _assert_same(first, again)
-    _assert_same(first, first_b)
-    _assert_same(other, other_b)
+    assert_same_episode(first, again)
+    assert_same_episode(first, first_b)
+    assert_same_episode(other, other_b)
     assert len(first) != len(other) or not np.array_equal(first[1][0], other[1][0])
 
 
