@@ -53,6 +53,8 @@ class UnsignalisedIntersectionEnv(gym.Env):
     right-of-way logic are off for the ego (speed mode 38: physical acceleration limits kept), so the agent can
     collide and is responsible for yielding. With the default ``priority`` junction the east-west road is the
     major road; ``right_before_left`` and ``allway_stop`` are the other junction types.
+    ``simulation.backend="highway"`` runs the same scenario on highway-env's intersection road and IDM vehicles
+    instead, behind the same spaces, reward and info (see ``docs/backends.md``).
 
     ## Action Space
 
@@ -139,7 +141,7 @@ class UnsignalisedIntersectionEnv(gym.Env):
 
     ## Version History
 
-    * v0: initial version (SUMO 1.28 through libsumo).
+    * v0: initial version (SUMO 1.28 through libsumo; highway-env 1.12 backend).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}

@@ -72,3 +72,14 @@ def test_docs_env_page_has_the_current_reference_table():
 
     page = (Path(__file__).parents[2] / "docs" / "env.md").read_text()
     assert reference_table() in page, "docs/env.md is stale: regenerate its config table from reference_table()"
+
+
+def test_docs_env_page_has_the_current_contract():
+    import inspect
+    from pathlib import Path
+
+    from intersection_gym.env import UnsignalisedIntersectionEnv
+
+    page = (Path(__file__).parents[2] / "docs" / "env.md").read_text()
+    contract = inspect.cleandoc(UnsignalisedIntersectionEnv.__doc__).replace("## ", "### ")
+    assert contract in page, "docs/env.md is stale: copy the env class docstring into its Contract section"
