@@ -1,0 +1,29 @@
+"""The examples run as a user would run them (tiny sizes)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).parents[1] / "examples"
+
+
+def _run(args: list[str], cwd: Path) -> str:
+    result = subprocess.run([sys.executable, *args], cwd=cwd, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    return result.stdout
+
+
+def test_quickstart_env_writes_a_video(tmp_path):
+    pytest.importorskip("moviepy")
+    out = _run([str(EXAMPLES / "quickstart_env.py")], tmp_path)
+    assert out.count("'outcome'") == 3
+    assert list((tmp_path / "videos").glob("*.mp4"))
+
+
+def test_pretrain_and_finetune_saves_an_agent(tmp_path):
+    _run([str(EXAMPLES / "pretrain_and_finetune.py"), "--episodes", "10", "--steps", "1100", "--out",
+          str(tmp_path / "run")], tmp_path)
+    assert (tmp_path / "run" / "drl_gpt.zip").is_file()
+    assert (tmp_path / "run" / "gpt" / "model.safetensors").is_file()
