@@ -76,20 +76,11 @@ def _write_json(path: Path, value: Any) -> None:
 
 def evaluate_outcomes(policy: Any, env_overrides: dict, seeds: range, history: int = 1) -> dict[str, float]:
     """Success / collision / timeout rates of ``policy.predict`` (greedy) over one episode per seed."""
-    env = gym.make(ENV_ID, **{**env_overrides, "history_length": history})
-    counts = {"success": 0, "collision": 0, "timeout": 0}
-    try:
-        for seed in seeds:
-            obs, _ = env.reset(seed=seed)
-            while True:
-                action, _ = policy.predict(obs, deterministic=True)
-                obs, _, terminated, truncated, info = env.step(int(action))
-                if terminated or truncated:
-                    counts[info["episode_summary"]["outcome"]] += 1
-                    break
-    finally:
-        env.close()
-    return {k: v / len(seeds) for k, v in counts.items()}
+    from intersection_gym.evaluation import evaluate_decision_maker
+
+    records = evaluate_decision_maker(policy, {**env_overrides, "history_length": history}, seeds, progress=False)
+    return {outcome: sum(r["outcome"] == outcome for r in records) / len(records)
+            for outcome in ("success", "collision", "timeout")}
 
 
 class ClonedPolicy:
