@@ -118,6 +118,26 @@ def queued_arms(scene: Scene) -> set[str]:
             if v.movement is not None and -0.5 <= v.to_stop_line < QUEUE_REACH and v.movement[0] != "south"}
 
 
+FOE_ACCEL = 2.6  # m/s^2: how fast a standing vehicle with right of way may pull away (background drivers' accel)
+CRAWL_SPEED = 3.0  # m/s: a vehicle with right of way slower than this near its zone may pull away at FOE_ACCEL
+CRAWL_REACH = 15.0  # m: ... if it is this close to the zone
+
+
+def foe_window(scene: Scene, conflict: Conflict, memory: EpisodeMemory, junction_type: str,
+               foe_max_speed: float) -> tuple[bool, tuple[float, float] | None]:
+    """Whether the ego yields to ``conflict.vehicle``, and the vehicle's predicted (entry, exit) times of the conflict
+    zone in seconds from now: ``None`` for a vehicle that must yield to the ego and still can (no risk); the earliest
+    window (pulling away at :data:`FOE_ACCEL`) for a slow vehicle with right of way close to its zone; else the
+    constant-velocity window. Shared by all three decision-makers."""
+    ego_yields, vehicle_yields = right_of_way(scene, conflict, memory, junction_type)
+    inside = conflict.vehicle_to_zone <= 0.0
+    if vehicle_yields and not ego_yields and conflict.can_stop and not inside:
+        return ego_yields, None
+    if ego_yields and not inside and conflict.vehicle.speed < CRAWL_SPEED and conflict.vehicle_to_zone < CRAWL_REACH:
+        return ego_yields, conflict.earliest_window(FOE_ACCEL, foe_max_speed)
+    return ego_yields, conflict.window()
+
+
 def right_of_way(scene: Scene, conflict: Conflict, memory: EpisodeMemory, junction_type: str) -> tuple[bool, bool]:
     """(the ego yields to the vehicle, the vehicle yields to the ego) at this decision.
 

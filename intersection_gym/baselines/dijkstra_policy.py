@@ -49,7 +49,7 @@ from intersection_gym.baselines.decision_maker import (
     STOPPED_SPEED,
     DecisionMaker,
     EpisodeMemory,
-    right_of_way,
+    foe_window,
 )
 from intersection_gym.baselines.scene import Conflict, Scene, safe_gap, stopping_distance
 from intersection_gym.config import IntersectionConfig
@@ -77,8 +77,6 @@ STUCK_IN_BOX_COST = 20.0  # s-equivalent for ending the horizon inside the junct
 BRAKE_COST = 0.02  # s-equivalent per braking action (comfort; breaks ties towards keeping speed)
 GO_ACCEL = 2.0  # m/s^2: the time-to-goal estimate at the horizon
 ALLWAY_STOP_TIME = 1.0  # s added to that estimate for the stop still to be made at an all-way stop
-FOE_ACCEL = 2.6  # m/s^2: a standing vehicle with right of way may pull away this fast
-CRAWL_SPEED, CRAWL_REACH = 3.0, 15.0  # m/s, m: ... if it is slower than this and this close to its zone
 TURN_DECEL = 2.0  # m/s^2: approach to a lower speed limit ahead
 TIME_HEADWAY, STANDSTILL_GAP, BRAKE = 1.0, 2.5, 3.0  # s, m, m/s^2
 
@@ -264,15 +262,11 @@ class DijkstraPolicy(DecisionMaker):
     def _risk_terms(self, scene: Scene, conflict: Conflict, memory: EpisodeMemory):
         """(zone entry, zone exit) of the ego's front relative to its current position and the vehicle's widened
         occupancy window (start, end) in seconds from now; ``None`` if the vehicle is no risk."""
-        ego_yields, vehicle_yields = right_of_way(scene, conflict, memory, self.config.scenario.junction_type)
-        vehicle = conflict.vehicle
-        inside = conflict.vehicle_to_zone <= 0.0
-        if vehicle_yields and not ego_yields and conflict.can_stop and not inside:
+        ego_yields, window = foe_window(scene, conflict, memory, self.config.scenario.junction_type,
+                                        self.foe_max_speed)
+        if window is None:
             return None
-        if ego_yields and not inside and vehicle.speed < CRAWL_SPEED and conflict.vehicle_to_zone < CRAWL_REACH:
-            t_in, t_out = conflict.earliest_window(FOE_ACCEL, self.foe_max_speed)
-        else:
-            t_in, t_out = conflict.window()
+        t_in, t_out = window
         if not math.isfinite(t_in):
             return None
         merge = MERGE_HEADWAY if conflict.zone.merge else 0.0

@@ -52,7 +52,7 @@ import math
 
 import numpy as np
 
-from intersection_gym.baselines.decision_maker import DecisionMaker, EpisodeMemory, right_of_way
+from intersection_gym.baselines.decision_maker import DecisionMaker, EpisodeMemory, foe_window
 from intersection_gym.baselines.scene import (
     Conflict,
     Scene,
@@ -101,8 +101,6 @@ FOLLOWING_INPUTS = ("headway", "speed_error")
 JUNCTION_INPUTS = ("time_margin", "stop_room", "approach")
 MERGE_PENALTY = 1.0  # s taken off a merge's time margin (the one behind must settle into a headway)
 GO_ACCEL = 2.0  # m/s^2: the ego's go plan
-FOE_ACCEL = 2.6  # m/s^2: a standing vehicle with right of way may pull away this fast
-CRAWL_SPEED, CRAWL_REACH = 3.0, 15.0  # m/s, m: ... if slower than this and this close to the zone
 BRAKE = 3.0  # m/s^2
 TURN_DECEL = 2.0  # m/s^2
 STOP_MARGIN = 0.5  # m before the junction box
@@ -228,15 +226,11 @@ class FuzzyPolicy(DecisionMaker):
     def time_margin(self, scene: Scene, conflict: Conflict, memory: EpisodeMemory) -> float:
         """Separation (s) of the ego's and the vehicle's windows in the zone; ``inf`` for a vehicle that must yield
         to the ego and still can."""
-        ego_yields, vehicle_yields = right_of_way(scene, conflict, memory, self.config.scenario.junction_type)
-        vehicle = conflict.vehicle
-        inside = conflict.vehicle_to_zone <= 0.0
-        if vehicle_yields and not ego_yields and conflict.can_stop and not inside:
+        ego_yields, window = foe_window(scene, conflict, memory, self.config.scenario.junction_type,
+                                        self.foe_max_speed)
+        if window is None:
             return INF
-        if ego_yields and not inside and vehicle.speed < CRAWL_SPEED and conflict.vehicle_to_zone < CRAWL_REACH:
-            tf_in, tf_out = conflict.earliest_window(FOE_ACCEL, self.foe_max_speed)
-        else:
-            tf_in, tf_out = conflict.window()
+        tf_in, tf_out = window
         te_in, te_out = ego_window(scene, conflict, GO_ACCEL)
         separation = max(tf_in - te_out, te_in - tf_out)
         if not ego_yields:  # it has no right of way over the ego: only a real overlap matters

@@ -10,7 +10,7 @@ Every decision it decodes the observation into a :class:`~.scene.Scene` and appl
 3. **Gap acceptance** at the junction, per conflicting vehicle: the ego's *go* plan (accelerate at
    :data:`GO_ACCEL` up to the lane speed) gives its time window in the conflict zone; the vehicle's window comes
    from constant velocity (a vehicle with right of way standing or crawling near the zone is assumed to pull away
-   at :data:`FOE_ACCEL`). Whom the ego must respect follows the junction's rules
+   at :data:`~.decision_maker.FOE_ACCEL`). Whom the ego must respect follows the junction's rules
    (:func:`~.decision_maker.right_of_way`: ``priority``: the ego on the minor south arm yields to the east-west
    road and, turning left, to oncoming traffic; ``right_before_left``: to the vehicle from the right;
    ``allway_stop``: first come first served among the vehicles stopped at their lines):
@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 
-from intersection_gym.baselines.decision_maker import DecisionMaker, EpisodeMemory, right_of_way
+from intersection_gym.baselines.decision_maker import DecisionMaker, EpisodeMemory, foe_window
 from intersection_gym.baselines.scene import (
     Conflict,
     Scene,
@@ -55,9 +55,6 @@ FOLLOW_UP_GAP = 1.0  # s: ... or enter it this long after that vehicle has left
 MERGE_HEADWAY = 1.0  # s: added to both where the paths merge (the one behind must settle into a headway)
 OWN_RIGHT_GAP = 0.5  # s: margin kept from a vehicle that should yield to the ego but can no longer stop
 GO_ACCEL = 2.0  # m/s^2: the ego's go plan through the junction (the accelerate action)
-FOE_ACCEL = 2.6  # m/s^2: how fast a standing vehicle with right of way may pull away (background drivers' accel)
-CRAWL_SPEED = 3.0  # m/s: a vehicle with right of way slower than this near its zone may pull away at FOE_ACCEL
-CRAWL_REACH = 15.0  # m: ... if it is this close to the zone
 BRAKE = 3.0  # m/s^2: braking assumed for the ego's stopping and following distances (the decelerate action)
 COMFORT_BRAKE = 2.0  # m/s^2: a stop at the line is approached so that braking this hard suffices
 TURN_DECEL = 2.0  # m/s^2: comfortable slowing towards a lower speed limit ahead
@@ -114,22 +111,17 @@ class RuleBasedPolicy(DecisionMaker):
 
     def gap_accepted(self, scene: Scene, conflict: Conflict, memory: EpisodeMemory) -> bool:
         """Rule 3 (gap acceptance under right of way) for one conflicting vehicle."""
-        ego_yields, vehicle_yields = right_of_way(scene, conflict, memory, self.config.scenario.junction_type)
-        vehicle = conflict.vehicle
-        inside = conflict.vehicle_to_zone <= 0.0
+        ego_yields, window = foe_window(scene, conflict, memory, self.config.scenario.junction_type,
+                                        self.foe_max_speed)
+        if window is None:  # it must yield to the ego and still can
+            return True
+        tf_in, tf_out = window
         te_in, te_out = ego_window(scene, conflict, GO_ACCEL)
-        if ego_yields or inside or not conflict.can_stop:
-            if ego_yields and not inside and vehicle.speed < CRAWL_SPEED and conflict.vehicle_to_zone < CRAWL_REACH:
-                tf_in, tf_out = conflict.earliest_window(FOE_ACCEL, self.foe_max_speed)
-            else:
-                tf_in, tf_out = conflict.window()
+        if ego_yields or conflict.vehicle_to_zone <= 0.0 or not conflict.can_stop:
             extra = MERGE_HEADWAY if conflict.zone.merge else 0.0
             before, behind = (self.critical_gap + extra, self.follow_up_gap + extra) if ego_yields else \
                 (OWN_RIGHT_GAP + extra, OWN_RIGHT_GAP + extra)
             return te_out + before <= tf_in or tf_out + behind <= te_in
-        if vehicle_yields:
-            return True
-        tf_in, tf_out = conflict.window()
         return te_out + self.follow_up_gap <= tf_in or tf_out + self.follow_up_gap <= te_in
 
     def keeps_gap(self, scene: Scene, dist: float, v1: float) -> bool:
