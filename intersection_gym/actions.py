@@ -6,6 +6,7 @@ demonstrations from both sources use one action vocabulary.
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 
 from intersection_gym.config import ActionConfig
@@ -20,6 +21,11 @@ def action_accelerations(config: ActionConfig) -> np.ndarray:
     if config.action_set == "with_hard_brake":
         accelerations.append(config.hard_brake)
     return np.asarray(accelerations, dtype=np.float64)
+
+
+def action_space(config: ActionConfig) -> gym.spaces.Discrete:
+    """``Discrete(A)`` over the configured action set."""
+    return gym.spaces.Discrete(len(action_accelerations(config)))
 
 
 def discretise_acceleration(acceleration: np.ndarray | float, config: ActionConfig) -> np.ndarray:

@@ -9,7 +9,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from intersection_gym.actions import action_accelerations, discretise_acceleration
+from intersection_gym.actions import action_accelerations, action_space, discretise_acceleration
 from intersection_gym.backends.base import Backend, SimulatorError
 from intersection_gym.config import ROUTES, ConfigError, IntersectionConfig
 from intersection_gym.episode_summary import EpisodeRecorder
@@ -155,7 +155,7 @@ class UnsignalisedIntersectionEnv(gym.Env):
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": 1.0 / self.config.simulation.decision_period}
         self._accelerations = action_accelerations(self.config.action)
-        self.action_space = gym.spaces.Discrete(len(self._accelerations))
+        self.action_space = action_space(self.config.action)
         self._backend = make_backend(self.config)
         self._observer = ObservationBuilder(self.config, self._backend.geometry)
         history = self.config.observation.history_length

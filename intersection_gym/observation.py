@@ -78,6 +78,11 @@ def nearest_gap(snapshot: WorldSnapshot) -> float:
                for i in np.flatnonzero(distances - radii <= distances.min()))
 
 
+def observation_space(config: IntersectionConfig) -> gym.spaces.Box:
+    """The per-step observation space ``Box(-1, 1, (N, F), float32)`` of ``config``."""
+    return gym.spaces.Box(-1.0, 1.0, shape=(config.observation.vehicles, len(FEATURES)), dtype=np.float32)
+
+
 class ObservationBuilder:
     """Builds the ``(N, F)`` observation of the env contract from a :class:`WorldSnapshot`."""
 
@@ -86,7 +91,7 @@ class ObservationBuilder:
         self.range = config.observation.range
         self.speed_scale = config.ego.max_speed
         self.geometry = geometry
-        self.space = gym.spaces.Box(-1.0, 1.0, shape=(self.n_rows, len(FEATURES)), dtype=np.float32)
+        self.space = observation_space(config)
 
     def build(self, snapshot: WorldSnapshot) -> np.ndarray:
         # Huge finite inputs may overflow to +-inf (then clipped); non-finite ones raise below: no numpy warnings.

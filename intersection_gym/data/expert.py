@@ -33,10 +33,11 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from intersection_gym import ENV_ID
-from intersection_gym.actions import KEEP, action_accelerations
+from intersection_gym.actions import KEEP, action_accelerations, action_space
 from intersection_gym.backends.base import BackendError
 from intersection_gym.config import ConfigError, IntersectionConfig
 from intersection_gym.data.dataset import INFO_KEYS, Episode, write_dataset
+from intersection_gym.observation import observation_space
 
 TRAIN_SEEDS = range(0, 700_000)  # TRS; the same ranges as intersection_gym.evaluation
 TEST_SEED_START = 1_000_000
@@ -228,8 +229,8 @@ def collect(
     if out is not None:
         start = time.perf_counter()
         write_dataset(
-            out, kept, source="sumo-expert", observation_space=_observation_space(expert.config),
-            action_space=gym.spaces.Discrete(len(action_accelerations(expert.config.action))),
+            out, kept, source="sumo-expert", observation_space=observation_space(expert.config),
+            action_space=action_space(expert.config.action),
             env_config=expert.config.to_dict(), dataset_id=dataset_id, split_seed=split_seed, split_unit="seed",
             overwrite=overwrite,
             description="SUMO-driver demonstrations in UnsignalisedIntersection-v0",
@@ -352,12 +353,6 @@ def _asks_for_agent(config: Any, overrides: Mapping[str, Any]) -> bool:
 def _info_value(info: dict[str, Any], key: str) -> Any:
     value = info[key]
     return np.asarray(value, dtype=np.float64) if key == "position" else value
-
-
-def _observation_space(config: IntersectionConfig) -> gym.spaces.Box:
-    from intersection_gym.observation import FEATURES
-
-    return gym.spaces.Box(-1.0, 1.0, shape=(config.observation.vehicles, len(FEATURES)), dtype=np.float32)
 
 
 def _stats(values: Sequence[float]) -> dict[str, float]:

@@ -37,11 +37,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from intersection_gym.actions import action_accelerations
+from intersection_gym.actions import action_space
 from intersection_gym.config import IntersectionConfig
 from intersection_gym.data.dataset import Episode, write_dataset
 from intersection_gym.data.trajectories import (
@@ -58,7 +57,7 @@ from intersection_gym.data.trajectories import (
     track_blocks,
     tracks_to_episodes,
 )
-from intersection_gym.observation import FEATURES
+from intersection_gym.observation import observation_space
 
 VEHICLE_COLUMNS = ("track_id", "frame_id", "timestamp_ms", "agent_type", "x", "y", "vx", "vy", "psi_rad", "length",
                    "width")
@@ -221,9 +220,8 @@ def convert(
     result = ConversionResult(episodes=episodes, metadata=metadata, counts=counts)
     if out is not None:
         result.path = write_dataset(
-            out, episodes, source="interaction", observation_space=gym.spaces.Box(
-                -1.0, 1.0, (config.observation.vehicles, len(FEATURES)), np.float32),
-            action_space=gym.spaces.Discrete(len(action_accelerations(config.action))), metadata=metadata,
+            out, episodes, source="interaction", observation_space=observation_space(config),
+            action_space=action_space(config.action), metadata=metadata,
             env_config=config.to_dict(), dataset_id="interaction-v0", split_seed=split_seed, split_unit=group_by,
             overwrite=overwrite, description=f"INTERACTION {scenario} tracks in the UnsignalisedIntersection-v0 format")
     return result

@@ -40,11 +40,10 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from intersection_gym.actions import action_accelerations
+from intersection_gym.actions import action_space
 from intersection_gym.config import IntersectionConfig
 from intersection_gym.data.dataset import Episode, write_dataset
 from intersection_gym.data.interaction import ConversionResult
@@ -64,7 +63,7 @@ from intersection_gym.data.trajectories import (
     tracks_to_episodes,
     velocity_from_positions,
 )
-from intersection_gym.observation import FEATURES
+from intersection_gym.observation import observation_space
 
 COLUMNS = ("Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X", "Global_Y",
            "v_length", "v_Width", "v_Class", "v_Vel", "v_Acc", "Lane_ID", "O_Zone", "D_Zone", "Int_ID", "Section_ID",
@@ -246,9 +245,8 @@ def convert(
     result = ConversionResult(episodes=episodes, metadata=metadata, counts=counts)
     if out is not None:
         result.path = write_dataset(
-            out, episodes, source="ngsim", observation_space=gym.spaces.Box(
-                -1.0, 1.0, (config.observation.vehicles, len(FEATURES)), np.float32),
-            action_space=gym.spaces.Discrete(len(action_accelerations(config.action))), metadata=metadata,
+            out, episodes, source="ngsim", observation_space=observation_space(config),
+            action_space=action_space(config.action), metadata=metadata,
             env_config=config.to_dict(), dataset_id="ngsim-v0", split_seed=split_seed, split_unit=group_by,
             overwrite=overwrite, description="NGSIM trajectories in the UnsignalisedIntersection-v0 format")
     return result
