@@ -2,7 +2,7 @@
 
     python examples/pretrain_and_finetune.py --episodes 200 --steps 5000 --out runs/example
 
-For the measured study (3 seeds, baselines from scratch, curves) see ``python -m intersection_gym.pretraining_study``.
+For the measured experiment (seeds, ablation, baselines, curves) see ``intersection-gym reproduce --preset paper``.
 """
 
 import argparse

@@ -14,7 +14,7 @@ COMMANDS = {
     "evaluate": "intersection_gym.evaluation",
     "convert-interaction": "intersection_gym.data.interaction",
     "convert-ngsim": "intersection_gym.data.ngsim",
-    "pretraining-study": "intersection_gym.pretraining_study",
+    "reproduce": "intersection_gym.reproduce.__main__",
 }
 
 

@@ -6,11 +6,7 @@ trajectory (its position after reset and after every decision, for ADE/FDE again
 the time each ``predict`` call took. :func:`summarise` turns records into rates and means, :func:`markdown_table`
 into the table of ``docs/baselines.md``.
 
-Seeds. Scenario seeds are split so that nothing is tuned on test episodes:
-
-- :data:`TRAIN_SEEDS` (TRS) ``0 .. 699_999`` for training and tuning; the classical baselines' thresholds were
-  set on :data:`TUNING_SEEDS`, a slice of it;
-- :data:`TEST_SEEDS` (TES) ``1_000_000 .. 1_299_999`` for reported results only (7:3 in size, as in the paper).
+Seeds: :mod:`intersection_gym.scenario_seeds` (TRS for training and tuning, TES for reported results only).
 
 Command line (writes ``episodes.csv``, ``summary.csv`` and ``results.json`` into ``--out``, each atomically)::
 
@@ -27,9 +23,7 @@ import csv
 import io
 import json
 import math
-import os
 import statistics
-import tempfile
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from datetime import date
@@ -43,11 +37,10 @@ from tqdm import tqdm
 import intersection_gym  # noqa: F401  (registers the env)
 from intersection_gym import ENV_ID
 from intersection_gym.actions import KEEP
+from intersection_gym.atomic_files import json_safe, write_text
 from intersection_gym.config import IntersectionConfig
+from intersection_gym.scenario_seeds import TEST_SEEDS, TRAIN_SEEDS, TUNING_SEEDS  # noqa: F401  (re-exported)
 
-TRAIN_SEEDS = range(0, 700_000)
-TEST_SEEDS = range(1_000_000, 1_300_000)
-TUNING_SEEDS = range(100_000, 100_300)
 OUTCOMES = ("success", "collision", "timeout")
 EPISODE_COLUMNS = ("method", "seed", "outcome", "route", "travel_time", "decisions", "episode_return", "min_gap",
                    "mean_gap", "mean_speed", "sudden_brakes", "max_deceleration", "predict_ms_mean")
@@ -101,7 +94,8 @@ def evaluate_decision_maker(policy: Any, env_config_or_overrides: IntersectionCo
     :param env_config_or_overrides: an :class:`IntersectionConfig` or overrides as ``gym.make`` takes them.
     :param seeds: scenario seeds; episode ``i`` starts with ``env.reset(seed=seeds[i])``.
     :returns: per episode, ``info["episode_summary"]`` plus ``seed``, ``trajectory`` (ego positions, m, after
-        reset and after each decision), ``actions``, ``predict_ms`` (per decision) and ``wall_time`` (s).
+        reset and after each decision), ``speeds`` (m/s) and ``gaps`` (nearest-vehicle gap, m, ``inf`` on an
+        empty road) at the same instants, ``actions``, ``predict_ms`` (per decision) and ``wall_time`` (s).
     """
     config = _as_config(env_config_or_overrides)
     env = gym.make(ENV_ID, config=config)
@@ -111,6 +105,7 @@ def evaluate_decision_maker(policy: Any, env_config_or_overrides: IntersectionCo
             started = time.perf_counter()
             obs, info = env.reset(seed=int(seed))
             trajectory, actions, predict_ms = [info["position"].tolist()], [], []
+            speeds, gaps = [float(info["speed"])], [float(info["nearest_gap"])]
             state, episode_start, done = None, np.ones(1, dtype=bool), False
             while not done:
                 t0 = time.perf_counter()
@@ -120,10 +115,12 @@ def evaluate_decision_maker(policy: Any, env_config_or_overrides: IntersectionCo
                 obs, _, terminated, truncated, info = env.step(action)
                 episode_start = np.zeros(1, dtype=bool)
                 trajectory.append(info["position"].tolist())
+                speeds.append(float(info["speed"]))
+                gaps.append(float(info["nearest_gap"]))
                 actions.append(action)
                 done = terminated or truncated
             records.append({"seed": int(seed), **info["episode_summary"], "trajectory": trajectory,
-                            "actions": actions, "predict_ms": predict_ms,
+                            "speeds": speeds, "gaps": gaps, "actions": actions, "predict_ms": predict_ms,
                             "wall_time": time.perf_counter() - started})
     finally:
         env.close()
@@ -200,9 +197,9 @@ def write_results(out_dir: Path | str, records: Mapping[str, Sequence[Mapping[st
         writer.writerow({"method": method, **s})
     payload = {"meta": dict(meta), "summaries": summaries, "episodes": records}
     paths = [out / "episodes.csv", out / "summary.csv", out / "results.json"]
-    texts = [episodes.getvalue(), summary.getvalue(), json.dumps(_json_safe(payload), indent=1)]
+    texts = [episodes.getvalue(), summary.getvalue(), json.dumps(json_safe(payload), indent=1)]
     for path, text in zip(paths, texts):
-        _write_atomic(path, text)
+        write_text(path, text)
     return paths
 
 
@@ -250,29 +247,6 @@ def _as_config(value: IntersectionConfig | Mapping[str, Any] | None) -> Intersec
     if isinstance(value, IntersectionConfig):
         return value
     return IntersectionConfig.from_dict(value or {})
-
-
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, Mapping):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        return _json_safe(value.item())
-    return value
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 if __name__ == "__main__":

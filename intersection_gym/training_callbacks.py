@@ -1,7 +1,13 @@
-"""Stable-Baselines3 callbacks for training on this env: seeded evaluation and counting unsafe exploration."""
+"""Stable-Baselines3 callbacks for training on this env: seeded evaluation, counting unsafe exploration, and
+checkpoints a killed run resumes from."""
 
 from __future__ import annotations
 
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,6 +37,20 @@ class SeededEvalCallback(EvalCallback):
             self.eval_env.seed(self.eval_seed)
         return super()._on_step()
 
+    _STATE = ("evaluations_timesteps", "evaluations_results", "evaluations_length", "evaluations_successes")
+
+    def state(self) -> dict:
+        """The evaluations so far, JSON-able (for :class:`ResumableCheckpoint`)."""
+        return {name: np.asarray(getattr(self, name)).tolist() for name in self._STATE} | {
+            "best_mean_reward": float(self.best_mean_reward)}
+
+    def restore(self, state: dict) -> None:
+        """Continue from :meth:`state` (a resumed run: its earlier evaluations are kept, none is redone)."""
+        for name in self._STATE:
+            setattr(self, name, [list(v) if isinstance(v, list) else v for v in state[name]])
+        self.best_mean_reward = state["best_mean_reward"]
+        self.evaluate_at_start = False
+
 
 class EpisodeOutcomeCallback(BaseCallback):
     """Records, for every training episode that ends, the env step at which it ended and its outcome, so
@@ -56,7 +76,71 @@ class EpisodeOutcomeCallback(BaseCallback):
                 self.logger.record("train/collisions", self.collisions)
         return True
 
+    def state(self) -> dict:
+        return {"episodes": [list(e) for e in self.episodes]}
+
+    def restore(self, state: dict) -> None:
+        self.episodes = [(int(t), str(outcome)) for t, outcome in state["episodes"]]
+
     def collision_curve(self, steps: np.ndarray) -> np.ndarray:
         """Cumulative training collisions at each of ``steps``."""
         ends = np.array([t for t, outcome in self.episodes if outcome == "collision"], dtype=np.int64)
         return np.searchsorted(np.sort(ends), np.asarray(steps), side="right")
+
+
+class ResumableCheckpoint(BaseCallback):
+    """Every ``every`` calls, saves the model and its replay buffer into ``folder`` so that a killed run can resume
+    (see :func:`load_resumable`).
+
+    Unlike SB3's :class:`~stable_baselines3.common.callbacks.CheckpointCallback`, which writes its files in place,
+    a checkpoint here is trusted only once complete: ``model_<step>.zip`` and ``replay_<step>.pkl`` are written
+    first, then ``checkpoint.json`` (through a temporary file and a rename) names them, together with the
+    JSON-able ``state()`` of other callbacks (evaluation curves, episode outcomes); older files are deleted after.
+    A kill at any point leaves the previous checkpoint intact. The replay file is SB3's pickle: it is read back only
+    from the run's own folder.
+    """
+
+    MANIFEST = "checkpoint.json"
+
+    def __init__(self, folder: str | os.PathLike[str], every: int, state: Callable[[], dict] = dict,
+                 verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.folder = Path(folder)
+        self.every = int(every)
+        self.state = state
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.every == 0:
+            self.save()
+        return True
+
+    def save(self) -> Path:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        step = self.num_timesteps
+        model, replay = f"model_{step}.zip", f"replay_{step}.pkl"
+        self.model.save(self.folder / model)
+        self.model.save_replay_buffer(self.folder / replay)
+        manifest = {"num_timesteps": step, "model": model, "replay": replay, "state": self.state()}
+        fd, tmp = tempfile.mkstemp(dir=self.folder, prefix=".checkpoint.", suffix=".tmp")
+        with os.fdopen(fd, "w") as handle:
+            json.dump(manifest, handle)
+        os.replace(tmp, self.folder / self.MANIFEST)
+        for old in [*self.folder.glob("model_*.zip"), *self.folder.glob("replay_*.pkl")]:
+            if old.name not in (model, replay):
+                old.unlink()
+        return self.folder / self.MANIFEST
+
+
+def load_resumable(folder: str | os.PathLike[str], env: Any, **load_kwargs: Any) -> tuple[Any, dict] | None:
+    """The DQN saved by :class:`ResumableCheckpoint` in ``folder`` with its replay buffer, attached to ``env``,
+    and the manifest (``num_timesteps``, callbacks' ``state``); ``None`` if there is no complete checkpoint."""
+    from stable_baselines3 import DQN
+
+    folder = Path(folder)
+    manifest_path = folder / ResumableCheckpoint.MANIFEST
+    if not manifest_path.is_file():
+        return None
+    manifest = json.loads(manifest_path.read_text())
+    model = DQN.load(folder / manifest["model"], env=env, **load_kwargs)
+    model.load_replay_buffer(folder / manifest["replay"])
+    return model, manifest

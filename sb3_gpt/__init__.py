@@ -8,6 +8,7 @@ policy alias, so ``DQN("GPTQPolicy", env)`` works.
 from stable_baselines3 import DQN
 
 from sb3_gpt.checkpoint import CheckpointError, load_checkpoint, read_checkpoint_config, save_checkpoint
+from sb3_gpt.cloned_policy import ClonedPolicy
 from sb3_gpt.model import GPT, GPTBackbone, GPTConfig
 from sb3_gpt.onnx_export import check_onnx, export_onnx
 from sb3_gpt.policy import GPTFeaturesExtractor, GPTQPolicy, gpt_policy_kwargs
@@ -18,6 +19,7 @@ DQN.policy_aliases["GPTQPolicy"] = GPTQPolicy
 __all__ = [
     "GPT",
     "CheckpointError",
+    "ClonedPolicy",
     "GPTBackbone",
     "GPTConfig",
     "GPTFeaturesExtractor",

@@ -27,3 +27,11 @@ def test_pretrain_and_finetune_saves_an_agent(tmp_path):
           str(tmp_path / "run")], tmp_path)
     assert (tmp_path / "run" / "drl_gpt.zip").is_file()
     assert (tmp_path / "run" / "gpt" / "model.safetensors").is_file()
+
+
+def test_the_getting_started_snippets_run(tmp_path):
+    text = (Path(__file__).parents[1] / "docs" / "index.md").read_text()
+    blocks = [block.split("```", 1)[0] for block in text.split("```python\n")[1:]]
+    assert len(blocks) == 2
+    out = _run(["-c", "\n".join(blocks)], tmp_path)
+    assert "'outcome'" in out

@@ -8,8 +8,8 @@ did, ``info["expert_action"]``: the period's mean acceleration discretised by
 demonstration is then exactly what the agent's env records: observations ``(T+1, N, F)``, those labels ``(T,)``,
 the env's rewards, terminations, truncations and selected infos.
 
-Seeds. Demonstrations come from the training scenario seeds (TRS, :data:`TRAIN_SEEDS` = 0 .. 699,999, as in
-:mod:`intersection_gym.evaluation`); the evaluation's test scenarios (TES) start at :data:`TEST_SEED_START` =
+Seeds. Demonstrations come from the training scenario seeds (TRS, :data:`TRAIN_SEEDS` = 0 .. 699,999, from
+:mod:`intersection_gym.scenario_seeds`); the evaluation's test scenarios (TES) start at :data:`TEST_SEED_START` =
 1,000,000, so the two never share a scenario. :func:`collect` refuses seeds outside TRS unless asked
 (``allow_test_seeds``, e.g. for expert reference trajectories in the test scenarios).
 
@@ -38,9 +38,9 @@ from intersection_gym.backends.base import BackendError
 from intersection_gym.config import ConfigError, IntersectionConfig
 from intersection_gym.data.dataset import INFO_KEYS, Episode, write_dataset
 from intersection_gym.observation import observation_space
+from intersection_gym.scenario_seeds import TEST_SEEDS, TRAIN_SEEDS
 
-TRAIN_SEEDS = range(0, 700_000)  # TRS; the same ranges as intersection_gym.evaluation
-TEST_SEED_START = 1_000_000
+TEST_SEED_START = TEST_SEEDS.start
 FAR_FROM_COMMAND = 0.5  # m/s^2: a step whose realised acceleration is further than this from its label's command
 EXPERT_NAME = "sumo-driver"
 

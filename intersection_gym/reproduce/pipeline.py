@@ -1,0 +1,249 @@
+"""The reproduction: every stage of the paper's experiment, resumable, from one preset into one folder.
+
+    intersection-gym reproduce --preset quick --out runs/quick      # minutes; CI runs it
+    intersection-gym reproduce --preset paper --out runs/paper      # the full experiment (docs/results.md)
+
+Stages, each reused by a later run with the same ``--out`` unless ``--force``:
+
+1. ``demos/``: expert demonstrations (SUMO's driver) on TRS seeds.
+2. ``gpt/`` and ``gpt_no_attention/``: behaviour cloning of the GPT with and without vehicle (entity) attention.
+3. ``runs/<variant>_seed<k>/``: DQN runs of every variant and seed (see :mod:`.training`; resumable mid-run).
+4. ``eval/<split>/<method>.json``: every method on the first ``evaluate.episodes`` seeds of TRS and TES, and
+   ``transfer/<setting>/<method>.json``: trained agents under other env settings (highway-env, denser traffic).
+5. ``report/``: tables, CSV/JSON, figures and a clip, rebuilt from the artifacts above on every run.
+
+Every artifact is written under a temporary name and renamed when complete (:mod:`intersection_gym.atomic_files`),
+so an interrupted run leaves nothing that a later run trusts half-written. ``preset.json`` records the preset an
+output folder was made with; running a different preset into it is refused (use ``--force`` or a new ``--out``).
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import queue as queue_module
+import time
+from collections.abc import Mapping
+from concurrent.futures import ProcessPoolExecutor, wait
+from pathlib import Path
+from typing import Any
+
+from tqdm.auto import tqdm
+
+from intersection_gym.atomic_files import replace_dir, write_json
+from intersection_gym.evaluation import method_config
+from intersection_gym.parallel_evaluation import DecisionMakerSpec, EvaluationJob, evaluate_jobs
+from intersection_gym.reproduce.preset import SPLITS, Preset, PresetError
+from intersection_gym.reproduce.training import history_length, run_name
+from intersection_gym.scenario_seeds import first_seeds
+
+CLONED = {"bc": "gpt", "bc_no_attention": "gpt_no_attention"}  # cloned-policy method -> checkpoint folder
+
+
+def reproduce(preset: Preset, out: Path | str, *, force: bool = False, progress: bool = True,
+              command: str | None = None) -> Path:
+    """Run (or finish) every stage of ``preset`` into ``out``; return the report folder.
+
+    :param command: how the run was started, for the report (default: the ``reproduce`` command of the preset).
+    """
+    import torch
+
+    torch.set_num_threads(1)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    _check_same_preset(preset, out, force)
+    timings = _read_json(out / "timings.json") or {}
+
+    def timed(stage: str, done_before: bool, function: Any, *args: Any) -> Any:
+        """Run a stage; record its wall time when it did work (a reused stage keeps its first timing)."""
+        started = time.perf_counter()
+        result = function(*args)
+        if force or not done_before:
+            timings[stage] = time.perf_counter() - started
+            write_json(out / "timings.json", timings)
+        return result
+
+    runs = [out / "runs" / run_name(v, s) / "result.json" for v in preset.train.variants for s in preset.run.seeds]
+    demos = timed("demos", (out / "demos").exists(), stage_demos, preset, out, force, progress)
+    timed("pretrain", (out / "gpt").exists(), stage_pretrain, preset, out, demos, True, force, progress)
+    timed("pretrain_no_attention", (out / "gpt_no_attention").exists(), stage_pretrain, preset, out, demos, False,
+          force, progress)
+    timed("train", all(p.is_file() for p in runs), stage_train, preset, out, force, progress)
+    jobs_done = all(job_path(out, key).is_file() for key in evaluation_jobs(preset, out))
+    timed("evaluate", jobs_done, stage_evaluate, preset, out, force, progress)
+    from intersection_gym.reproduce.report import write_report
+
+    return timed("report", False, write_report, preset, out, command)
+
+
+def stage_demos(preset: Preset, out: Path, force: bool, progress: bool) -> Path:
+    """Expert demonstrations on TRS seeds from 0 (successful episodes only)."""
+    from intersection_gym.data.expert import collect
+
+    final = out / "demos"
+    if final.exists() and not force:
+        return final
+    partial = out / ".demos.partial"
+    collect(preset.demos.episodes, partial, first_seed=0, config=preset.env_config(), overwrite=True,
+            progress=progress, command=f"intersection-gym reproduce --preset {preset.name}")
+    return replace_dir(partial, final)
+
+
+def stage_pretrain(preset: Preset, out: Path, demos: Path, vehicle_attention: bool, force: bool,
+                   progress: bool) -> Path:
+    """Behaviour cloning of the GPT on the demonstrations' 7:3 split, saved as an sb3_gpt checkpoint."""
+    import gymnasium as gym
+
+    from intersection_gym import ENV_ID
+    from intersection_gym.data.dataset import load_split
+    from sb3_gpt import GPTConfig, pretrain, save_checkpoint
+
+    final = out / ("gpt" if vehicle_attention else "gpt_no_attention")
+    if final.exists() and not force:
+        return final
+    cfg = preset.pretrain
+    env = gym.make(ENV_ID, config=preset.env_config(observation={"history_length": cfg.context_length}))
+    try:
+        n, f = env.observation_space.shape[-2:]
+        config = GPTConfig(n_entities=n, n_features=f, n_actions=int(env.action_space.n),
+                           context_length=cfg.context_length, d_model=cfg.d_model,
+                           vehicle_attention=vehicle_attention)
+        started = time.perf_counter()
+        model, history = pretrain(load_split(demos, "train"), config, epochs=cfg.epochs, batch_size=cfg.batch_size,
+                                  lr=cfg.lr, val_episodes=load_split(demos, "test"), seed=0, progress=progress)
+        save_checkpoint(model, final, env.observation_space, env.action_space, overwrite=True,
+                        metadata={"dataset": str(demos), "history": history,
+                                  "pretrain_seconds": time.perf_counter() - started})
+    finally:
+        env.close()
+    return final
+
+
+def stage_train(preset: Preset, out: Path, force: bool, progress: bool) -> list[dict]:
+    """Every (variant, seed) DQN run, ``run.workers`` at a time, each in its own process."""
+    from intersection_gym.reproduce.training import train_run
+
+    runs_dir = out / "runs"
+    runs_dir.mkdir(exist_ok=True)
+    todo = [(variant, seed) for seed in preset.run.seeds for variant in preset.train.variants]
+    if force:
+        import shutil
+
+        for variant, seed in todo:
+            for folder in (runs_dir / run_name(variant, seed), runs_dir / f".{run_name(variant, seed)}.partial"):
+                shutil.rmtree(folder, ignore_errors=True)
+    pending = [(v, s) for v, s in todo if not (runs_dir / run_name(v, s) / "result.json").is_file()]
+    if pending:
+        context = multiprocessing.get_context("spawn")
+        manager = context.Manager()
+        messages = manager.Queue()
+        bar = tqdm(total=len(pending) * preset.train.steps, desc="train", unit="step", disable=not progress)
+        try:
+            with ProcessPoolExecutor(min(preset.run.workers, len(pending)), mp_context=context) as pool:
+                futures = [pool.submit(train_run, preset, runs_dir, out / "gpt", v, s, messages) for v, s in pending]
+                while not all(f.done() for f in futures):
+                    wait(futures, timeout=0.5)
+                    _drain(messages, bar)
+                for future in futures:
+                    future.result()  # raises a run's error here
+                _drain(messages, bar)
+        finally:
+            bar.close()
+            manager.shutdown()
+    return [json.loads((runs_dir / run_name(v, s) / "result.json").read_text()) for v, s in todo]
+
+
+def evaluation_jobs(preset: Preset, out: Path) -> dict[tuple[str, ...], EvaluationJob]:
+    """Every evaluation of the report, keyed ``("eval", split, method)`` or ``("transfer", setting, method)``.
+
+    Methods: the baselines and ``drl_gpt_seed<k>`` on both splits (Table 2); the ablation (``mlp_seed<k>``,
+    ``gpt_scratch_seed<k>``, ``bc``, ``bc_no_attention``) on ``evaluate.ablation_splits`` (Table 3); the
+    ``transfer.methods`` under every ``transfer.settings`` entry, on TES seeds.
+    """
+    seeds = {split: tuple(first_seeds(split, preset.evaluate.episodes)) for split in SPLITS}
+    base = preset.env_config()
+    trained = {run_name(v, s): v for v in preset.train.variants for s in preset.run.seeds}
+
+    def candidates(overrides: Mapping[str, Any] | None) -> dict[str, tuple[DecisionMakerSpec, dict]]:
+        config = base.updated(overrides or {})
+        found = {m: (DecisionMakerSpec("baseline", name=m), method_config(m, config).to_dict())
+                 for m in preset.evaluate.baselines}
+        for name, variant in trained.items():
+            found[name] = (DecisionMakerSpec("dqn", path=str(out / "runs" / name / "model.zip")),
+                           config.updated({"observation": {"history_length": history_length(preset, variant)}})
+                           .to_dict())
+        for method, folder in CLONED.items():
+            found[method] = (DecisionMakerSpec("cloned", path=str(out / folder)),
+                             config.updated({"observation": {"history_length": preset.pretrain.context_length}})
+                             .to_dict())
+        return found
+
+    jobs: dict[tuple[str, ...], EvaluationJob] = {}
+    table2 = {*preset.evaluate.baselines, *(n for n, v in trained.items() if v == "drl_gpt")}
+    for method, (spec, config) in candidates(None).items():
+        splits = SPLITS if method in table2 else preset.evaluate.ablation_splits
+        for split in splits:
+            jobs[("eval", split, method)] = EvaluationJob(spec, config, seeds[split])
+    if preset.transfer.episodes:
+        transfer_seeds = tuple(first_seeds("tes", preset.transfer.episodes))
+        for setting, overrides in preset.transfer.settings.items():
+            for method, (spec, config) in candidates(overrides).items():
+                if method in preset.transfer.methods or trained.get(method) in preset.transfer.methods:
+                    jobs[("transfer", setting, method)] = EvaluationJob(spec, config, transfer_seeds)
+    return jobs
+
+
+def job_path(out: Path, key: tuple[str, ...]) -> Path:
+    return out.joinpath(*key[:-1], f"{key[-1]}.json")
+
+
+def stage_evaluate(preset: Preset, out: Path, force: bool, progress: bool) -> None:
+    """Every evaluation job not yet saved, spread over ``run.workers`` processes; each job saved when complete."""
+    jobs = evaluation_jobs(preset, out)
+    pending = {k: j for k, j in jobs.items() if force or not job_path(out, k).is_file()}
+    if not pending:
+        return
+
+    def save(key: tuple[str, ...], records: list[dict]) -> None:
+        write_json(job_path(out, key), {"method": key[-1], "group": key[0], "split_or_setting": key[1],
+                                        "spec": pending[key].spec.__dict__, "config": pending[key].config,
+                                        "records": records})
+
+    evaluate_jobs(pending, workers=preset.run.workers, progress=progress, on_done=save, desc="evaluate")
+
+
+def load_job(out: Path, key: tuple[str, ...]) -> list[dict]:
+    """The records of a saved evaluation job."""
+    return json.loads(job_path(out, key).read_text())["records"]
+
+
+def _check_same_preset(preset: Preset, out: Path, force: bool) -> None:
+    recorded = _read_json(out / "preset.json")
+    current = _comparable(preset.to_dict())
+    if recorded is not None and _comparable(recorded) != current and not force:
+        changed = sorted(k for k in set(current) | set(recorded)
+                         if _comparable(recorded).get(k) != current.get(k))
+        raise PresetError(f"{out} holds a run of a different preset (sections {changed} differ); reusing its stages "
+                          "would mix settings. Use a new --out, or --force to redo every stage")
+    write_json(out / "preset.json", preset.to_dict())
+
+
+def _comparable(preset_dict: Mapping[str, Any]) -> dict[str, Any]:
+    """The preset without what does not change results (the name, the number of worker processes)."""
+    data = json.loads(json.dumps(preset_dict))  # tuples -> lists, as read back from preset.json
+    data.pop("name", None)
+    data.get("run", {}).pop("workers", None)
+    return data
+
+
+def _read_json(path: Path) -> Any:
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _drain(messages: Any, bar: tqdm) -> None:
+    while True:
+        try:
+            _, steps = messages.get_nowait()
+        except queue_module.Empty:
+            return
+        bar.update(steps)

@@ -1,0 +1,277 @@
+"""The report folder: ``report.md``, CSV and JSON results, PNG figures and a clip, built from a run's artifacts.
+
+Written into ``<out>/.report.partial`` and renamed to ``<out>/report`` when complete. Nothing here runs a
+policy except the clip (one rendered TES episode of the first DRL-GPT seed).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import platform
+import shutil
+from collections import defaultdict
+from collections.abc import Mapping, Sequence
+from datetime import date
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from intersection_gym.atomic_files import replace_dir, write_json, write_text
+from intersection_gym.reproduce import figures
+from intersection_gym.reproduce.metrics import over_seeds, run_metrics
+from intersection_gym.reproduce.pipeline import evaluation_jobs, load_job
+from intersection_gym.reproduce.preset import SPLITS, Preset
+from intersection_gym.reproduce.training import history_length, run_name
+
+LABELS = {
+    "drl_gpt": "DRL-GPT (pretrained GPT + DQN)", "rbs": "RBS (rule-based)", "fls": "FLS (fuzzy logic)",
+    "dijkstra": "Dijkstra planner", "expert": "Expert (SUMO driver)",
+    "mlp": "DQN, MLP from scratch", "bc_no_attention": "GPT behaviour cloning, no vehicle attention",
+    "bc": "GPT behaviour cloning, vehicle attention", "gpt_scratch": "DQN, GPT architecture from scratch",
+}
+ABLATION = ("mlp", "bc_no_attention", "bc", "gpt_scratch", "drl_gpt")  # the paper's Table 3 order
+TABLE2_COLUMNS = (("success_rate", "success (%)", 100, 2), ("collision_rate", "collision (%)", 100, 2),
+                  ("timeout_rate", "timeout (%)", 100, 2), ("ade", "ADE (m)", 1, 2), ("fde", "FDE (m)", 1, 2),
+                  ("travel_time", "travel time (s)", 1, 2), ("sudden_brakes_per_100", "sudden brakes / 100 ep", 1, 1),
+                  ("safe_distance_median", "median safe distance (m)", 1, 2),
+                  ("episode_return", "episode return", 1, 2))
+
+
+def method_group(method: str) -> str:
+    """``drl_gpt_seed3`` -> ``drl_gpt``; other method names are their own group."""
+    head, sep, tail = method.rpartition("_seed")
+    return head if sep and tail.isdigit() else method
+
+
+def write_report(preset: Preset, out: Path, command: str | None = None) -> Path:
+    """Build ``<out>/report`` from the saved artifacts of every stage; return its path."""
+    partial = out / ".report.partial"
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir()
+    jobs = {key: load_job(out, key) for key in evaluation_jobs(preset, out)}
+    expert = {split: {r["seed"]: r for r in jobs[("eval", split, "expert")]} for split in SPLITS}
+
+    tables: dict[str, dict[str, dict[str, dict[str, float]]]] = {"eval": {}, "transfer": {}}
+    per_seed: dict[tuple[str, str, str], list[dict[str, float]]] = defaultdict(list)
+    for (group, where, method), records in jobs.items():
+        reference = expert.get(where) if group == "eval" else None
+        per_seed[(group, where, method_group(method))].append(run_metrics(records, reference))
+    for (group, where, name), metrics in per_seed.items():
+        tables[group].setdefault(where, {})[name] = over_seeds(metrics)
+
+    runs = [json.loads((out / "runs" / run_name(v, s) / "result.json").read_text())
+            for v in preset.train.variants for s in preset.run.seeds]
+    pretraining = {name: _checkpoint_summary(out / name) for name in ("gpt", "gpt_no_attention")}
+    timings = json.loads((out / "timings.json").read_text()) if (out / "timings.json").is_file() else {}
+
+    table2 = ["drl_gpt", *preset.evaluate.baselines]
+    _write_tables(partial, tables, table2, runs)
+    _write_figures(partial, jobs, table2, runs)
+    clip = _write_clip(partial, preset, out, jobs)
+    meta = _meta(preset, timings, command)
+    write_json(partial / "results.json", {"meta": meta, "table2": tables["eval"], "transfer": tables["transfer"],
+                                          "training": runs, "pretraining": pretraining})
+    write_text(partial / "report.md", _markdown(preset, meta, tables, table2, runs, pretraining, clip))
+    return replace_dir(partial, out / "report")
+
+
+# -- tables ---------------------------------------------------------------------------------------------------------
+def _write_tables(folder: Path, tables: Mapping[str, Any], table2: Sequence[str], runs: Sequence[dict]) -> list[Path]:
+    rows = []
+    for split, methods in tables["eval"].items():
+        for method, m in methods.items():
+            rows.append({"split": split, "method": method, **m})
+    paths = [_write_csv(folder / "table2.csv", [r for r in rows if r["method"] in table2]),
+             _write_csv(folder / "table3.csv", [r for r in rows if r["method"] in ABLATION]),
+             _write_csv(folder / "transfer.csv", [{"setting": s, "method": m, **v}
+                                                  for s, methods in tables["transfer"].items()
+                                                  for m, v in methods.items()]),
+             _write_csv(folder / "training.csv", [{k: v for k, v in r.items() if not isinstance(v, list)}
+                                                  for r in runs])]
+    return paths
+
+
+def _write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> Path:
+    buffer = io.StringIO()
+    fields = list(dict.fromkeys(k for r in rows for k in r))
+    writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return write_text(path, buffer.getvalue())
+
+
+def _cell(m: Mapping[str, float], key: str, scale: float, digits: int) -> str:
+    value = m.get(key, math.nan)
+    if value is None or math.isnan(value):
+        return "-"
+    text = f"{scale * value:.{digits}f}"
+    if m.get("seeds", 1) > 1:
+        text += f" ± {scale * m[f'{key}_std']:.{digits}f}"
+    return text
+
+
+def _table(methods: Mapping[str, Mapping[str, float]], order: Sequence[str],
+           columns: Sequence[tuple[str, str, float, int]]) -> list[str]:
+    lines = ["| method | runs × episodes | " + " | ".join(c[1] for c in columns) + " |",
+             "| --- | ---: | " + " | ".join("---:" for _ in columns) + " |"]
+    for method in order:
+        if method not in methods:
+            continue
+        m = methods[method]
+        lines.append(f"| {LABELS.get(method, method)} | {m['seeds']} × {int(m['episodes'])} | "
+                     + " | ".join(_cell(m, key, scale, digits) for key, _, scale, digits in columns) + " |")
+    return lines
+
+
+# -- figures --------------------------------------------------------------------------------------------------------
+def _write_figures(folder: Path, jobs: Mapping[tuple, list[dict]], table2: Sequence[str],
+                   runs: Sequence[dict]) -> list[Path]:
+    def pooled(split: str, group: str) -> list[list[dict]]:
+        return [records for (g, s, m), records in jobs.items() if g == "eval" and s == split
+                and method_group(m) == group]
+
+    gaps = {split.upper(): {group: [r["min_gap"] for rs in pooled(split, group) for r in rs] for group in table2}
+            for split in SPLITS}
+    paths = [figures.safe_distance_boxplots(folder / "fig7_safe_distance.png",
+                                            {s.lower(): v for s, v in gaps.items()})]
+    returns = {group: np.mean([[r["episode_return"] for r in rs] for rs in pooled("tes", group)], axis=0)
+               for group in table2}
+    paths.append(figures.episode_return_curves(folder / "fig8_episode_return.png", returns))
+    samples = {}
+    for group in table2:
+        steps = [(p, s, g) for rs in pooled("tes", group) for r in rs
+                 for p, s, g in zip(r["trajectory"], r["speeds"], r["gaps"])]
+        samples[group] = {"x": [p[0] for p, _, _ in steps], "y": [p[1] for p, _, _ in steps],
+                          "speed": [s for _, s, _ in steps],
+                          "gap": [math.inf if g is None else g for _, _, g in steps]}
+    paths.append(figures.route_heatmaps(folder / "fig9_heatmaps.png", samples))
+    curves: dict[str, dict[str, list]] = {}
+    for r in runs:
+        c = curves.setdefault(r["variant"], {"steps": [], "success": [], "collisions": []})
+        c["steps"].append(r["eval_steps"])
+        c["success"].append(r["eval_success"])
+        c["collisions"].append(r["train_collisions"])
+    paths.append(figures.learning_curves(folder / "learning_curves.png", curves))
+    return paths
+
+
+def _write_clip(folder: Path, preset: Preset, out: Path, jobs: Mapping[tuple, list[dict]]) -> dict[str, Any]:
+    """Render the first TES episode that the first DRL-GPT seed completes successfully (the first episode if
+    none): ``crossing.gif`` (every decision) and ``filmstrip.png`` (``report.clip_frames`` of them)."""
+    import gymnasium as gym
+    from PIL import Image
+    from stable_baselines3 import DQN
+
+    import sb3_gpt  # noqa: F401
+    from intersection_gym import ENV_ID
+
+    name = run_name("drl_gpt", preset.run.seeds[0])
+    records = jobs[("eval", "tes", name)]
+    chosen = next((r for r in records if r["outcome"] == "success"), records[0])
+    model = DQN.load(out / "runs" / name / "model.zip", device="cpu")
+    config = preset.env_config(observation={"history_length": history_length(preset, "drl_gpt")})
+    env = gym.make(ENV_ID, config=config, render_mode="rgb_array")
+    frames, times = [], []
+    try:
+        obs, info = env.reset(seed=chosen["seed"])
+        frames.append(env.render())
+        times.append(0.0)
+        done = False
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            obs, _, terminated, truncated, info = env.step(int(action))
+            frames.append(env.render())
+            times.append(times[-1] + config.simulation.decision_period)
+            done = terminated or truncated
+        fps = env.metadata.get("render_fps", 2)
+    finally:
+        env.close()
+    outcome = info["episode_summary"]["outcome"]
+    picks = np.unique(np.linspace(0, len(frames) - 1, min(preset.report.clip_frames, len(frames))).round()
+                      .astype(int))
+    figures.filmstrip(folder / "filmstrip.png", [frames[i] for i in picks], [f"t = {times[i]:.1f} s" for i in picks])
+    images = [Image.fromarray(f) for f in frames]
+    tmp = folder / ".crossing.gif.tmp"
+    images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+    os.replace(tmp, folder / "crossing.gif")
+    return {"run": name, "seed": chosen["seed"], "outcome": outcome, "decisions": len(frames) - 1}
+
+
+# -- markdown -------------------------------------------------------------------------------------------------------
+def _markdown(preset: Preset, meta: Mapping[str, Any], tables: Mapping[str, Any], table2: Sequence[str],
+              runs: Sequence[dict], pretraining: Mapping[str, Any], clip: Mapping[str, Any]) -> str:
+    e = preset.evaluate
+    lines = [f"# Reproduction report: preset `{preset.name}`", "",
+             f"Command: `{meta['command']}`  ", f"Date: {meta['date']}; machine: {meta['machine']}  ",
+             f"Stage wall times (s): {', '.join(f'{k} {v:.0f}' for k, v in meta['timings'].items()) or '-'}  ",
+             f"Versions: {', '.join(f'{k} {v}' for k, v in meta['versions'].items())}", "",
+             f"Scenario seeds: TRS = the first {e.episodes} training seeds (0..), TES = the first {e.episodes} test "
+             f"seeds (1,000,000..); DQN trained on TRS scenarios with seeds {list(preset.run.seeds)}. `a ± b` is the "
+             "mean ± std over training seeds (rows with one run show the value). ADE/FDE against the expert's "
+             "trajectory in the same scenario.", ""]
+    for split in SPLITS:
+        lines += [f"## Table 2 analogue: {split.upper()}", "",
+                  *_table(tables["eval"].get(split, {}), table2, TABLE2_COLUMNS), ""]
+    lines += ["## Table 3 analogue: ablation", ""]
+    for split in e.ablation_splits:
+        lines += [f"{split.upper()}:", "", *_table(tables["eval"][split], ABLATION, TABLE2_COLUMNS[:3]), ""]
+    accuracy = {k: v.get("val_accuracy") for k, v in pretraining.items()}
+    lines += [f"Behaviour-cloning validation action accuracy: with vehicle attention {_pct(accuracy['gpt'])}, "
+              f"without {_pct(accuracy['gpt_no_attention'])}.", ""]
+    if tables["transfer"]:
+        lines += ["## Transfer: trained on the preset's env, evaluated elsewhere (TES seeds)", ""]
+        for setting, methods in tables["transfer"].items():
+            lines += [f"`{setting}`: {json.dumps(preset.transfer.settings[setting])}", "",
+                      *_table(methods, list(dict.fromkeys([*table2, *ABLATION])), TABLE2_COLUMNS[:3]), ""]
+    lines += ["## Training", "", "| run | env steps | env steps/s | training episodes | training collisions | "
+              "validation success, first -> last | resumed at |", "| --- | ---: | ---: | ---: | ---: | --- | --- |"]
+    for r in runs:
+        speed = f"{r['env_steps_per_s']:.0f}" if r.get("env_steps_per_s") else "-"
+        lines.append(f"| {r['variant']}_seed{r['seed']} | {r['steps']} | {speed} | {r['train_episodes']} | "
+                     f"{r['train_collisions_total']} | {r['eval_success'][0]:.2f} -> {r['eval_success'][-1]:.2f} | "
+                     f"{r['resumed_at'] or '-'} |")
+    lines += ["", "## Figures", "",
+              "Learning curves (validation success on the same validation seeds; collisions during training):", "",
+              "![learning curves](learning_curves.png)", "",
+              "Figure 7 analogue, safe distance per episode:", "", "![safe distance](fig7_safe_distance.png)", "",
+              "Figure 8 analogue, return per episode:", "", "![episode return](fig8_episode_return.png)", "",
+              "Figure 9 analogue, mean gap and speed along the route (TES):", "", "![heatmaps](fig9_heatmaps.png)",
+              "", f"The trained agent ({clip['run']}) on TES seed {clip['seed']} ({clip['outcome']}, "
+              f"{clip['decisions']} decisions; the first TES episode it completes): `crossing.gif`", "",
+              "![filmstrip](filmstrip.png)", "",
+              "Files: `table2.csv`, `table3.csv`, `transfer.csv`, `training.csv`, `results.json` (everything above)."]
+    return "\n".join(lines) + "\n"
+
+
+def _pct(value: float | None) -> str:
+    return "-" if value is None else f"{100 * value:.1f}%"
+
+
+def _checkpoint_summary(folder: Path) -> dict[str, Any]:
+    from sb3_gpt import read_checkpoint_config
+
+    info = read_checkpoint_config(folder)
+    history = info["metadata"]["history"]
+    return {"val_accuracy": history[-1].get("val_accuracy"), "epochs": len(history),
+            "pretrain_seconds": info["metadata"].get("pretrain_seconds"),
+            "vehicle_attention": info["gpt_config"].vehicle_attention}
+
+
+def _meta(preset: Preset, timings: Mapping[str, float], command: str | None) -> dict[str, Any]:
+    versions = {}
+    for package in ("intersection-gym", "torch", "stable-baselines3", "gymnasium", "libsumo", "highway-env"):
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = "not installed"
+    return {"command": command or f"intersection-gym reproduce --preset {preset.name}",
+            "date": date.today().isoformat(),
+            "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.system()} {platform.release()}, "
+                       f"Python {platform.python_version()}",
+            "timings": dict(timings), "versions": versions, "preset": preset.to_dict()}

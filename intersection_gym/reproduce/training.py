@@ -1,0 +1,149 @@
+"""The DRL stage: one DQN run (a variant and a seed), resumable after a kill.
+
+Variants (the ablation's trained rows): ``drl_gpt`` (GPTQPolicy initialised from the pretrained GPT, the paper's
+method), ``gpt_scratch`` (the same architecture, random initialisation) and ``mlp`` (SB3's MlpPolicy). Training
+episodes are drawn from TRS (:class:`~intersection_gym.scenario_seeds.TrainingScenarios`); the learning curve
+evaluates the greedy policy on the same validation seeds every ``train.eval_every`` steps.
+
+Layout: a finished run is ``runs/<variant>_seed<k>/`` (``model.zip`` and ``result.json``). While it trains it
+lives in ``runs/.<variant>_seed<k>.partial/``, checkpointed (model + replay buffer + curves) every
+``train.checkpoint_every`` steps; a run started again with the same folder resumes from the last complete
+checkpoint. It is renamed to its final name only when done, so a finished-looking run is always complete.
+Resuming restores the model, optimiser, replay buffer, step count and exploration schedule, but not the random
+generators' states: a resumed run is a valid run of the same recipe, not bit-identical to an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3 import DQN
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from intersection_gym import ENV_ID
+from intersection_gym.atomic_files import replace_dir, write_json
+from intersection_gym.reproduce.preset import Preset
+from intersection_gym.scenario_seeds import VALIDATION_SEEDS, TrainingScenarios
+from intersection_gym.training_callbacks import (
+    EpisodeOutcomeCallback,
+    ResumableCheckpoint,
+    SeededEvalCallback,
+    load_resumable,
+)
+from sb3_gpt import gpt_policy_kwargs, read_checkpoint_config
+
+
+def run_name(variant: str, seed: int) -> str:
+    return f"{variant}_seed{seed}"
+
+
+def history_length(preset: Preset, variant: str) -> int:
+    """Steps of history a variant observes: the GPT's context for GPT variants, 1 for the MLP."""
+    return 1 if variant == "mlp" else preset.pretrain.context_length
+
+
+def train_run(preset: Preset, runs_dir: Path, checkpoint: Path, variant: str, seed: int,
+              progress: Any = None) -> dict:
+    """Train (or finish training) one run; return its ``result.json`` content.
+
+    :param checkpoint: the pretrained GPT (used by ``drl_gpt``).
+    :param progress: optional queue; ``(run name, env steps done since the last message)`` is put on it.
+    """
+    import torch
+
+    torch.set_num_threads(1)  # runs train side by side, one core each; more threads oversubscribe the cores
+    name = run_name(variant, seed)
+    final, partial = runs_dir / name, runs_dir / f".{name}.partial"
+    if (final / "result.json").is_file():
+        return json.loads((final / "result.json").read_text())
+    partial.mkdir(parents=True, exist_ok=True)
+    train_cfg = preset.train
+    config = preset.env_config(observation={"history_length": history_length(preset, variant)})
+    env = Monitor(TrainingScenarios(gym.make(ENV_ID, config=config)))
+    eval_env = DummyVecEnv([lambda: Monitor(gym.make(ENV_ID, config=config))])  # its own SUMO, in a worker process
+    evaluations = SeededEvalCallback(eval_env, eval_seed=VALIDATION_SEEDS.start,
+                                     n_eval_episodes=train_cfg.eval_episodes, eval_freq=train_cfg.eval_every,
+                                     deterministic=True, log_path=str(partial), verbose=0)
+    outcomes = EpisodeOutcomeCallback()
+    saver = ResumableCheckpoint(partial / "checkpoint", train_cfg.checkpoint_every,
+                                state=lambda: {"evaluations": evaluations.state(), "outcomes": outcomes.state(),
+                                               "resumed_at": resumed_at, "seconds": seconds_before + elapsed()})
+    resumed_at: list[int] = []
+    seconds_before, started = 0.0, time.perf_counter()
+
+    def elapsed() -> float:
+        return time.perf_counter() - started
+
+    try:
+        loaded = load_resumable(partial / "checkpoint", env, device="cpu")
+        if loaded is None:
+            model = DQN("MlpPolicy" if variant == "mlp" else "GPTQPolicy", env, seed=seed, verbose=0,
+                        device="cpu", **_dqn_kwargs(preset, variant, checkpoint))
+        else:
+            model, manifest = loaded
+            state = manifest["state"]
+            evaluations.restore(state["evaluations"])
+            outcomes.restore(state["outcomes"])
+            resumed_at = [*state["resumed_at"], model.num_timesteps]
+            seconds_before = state["seconds"]
+            model.set_random_seed(seed + model.num_timesteps)  # a fresh, reproducible draw after the resume
+        callbacks = [evaluations, outcomes, saver]
+        if progress is not None:
+            callbacks.append(_ProgressMessages(progress, name))
+        remaining = train_cfg.steps - model.num_timesteps
+        if remaining > 0:
+            model.learn(remaining, callback=CallbackList(callbacks), reset_num_timesteps=loaded is None,
+                        progress_bar=False)
+        seconds = seconds_before + elapsed()
+        model.save(partial / "model.zip")
+    finally:
+        env.close()
+        eval_env.close()
+    steps = np.asarray(evaluations.evaluations_timesteps)
+    result = {
+        "variant": variant, "seed": seed, "steps": int(model.num_timesteps), "train_seconds": seconds,
+        "env_steps_per_s": train_cfg.steps / seconds if seconds > 0 else None, "resumed_at": resumed_at,
+        "eval_steps": steps.tolist(), "eval_seeds": [VALIDATION_SEEDS.start,
+                                                     VALIDATION_SEEDS.start + train_cfg.eval_episodes],
+        "eval_success": [float(np.mean(s)) for s in evaluations.evaluations_successes],
+        "train_collisions": outcomes.collision_curve(steps).tolist(),
+        "train_episodes": len(outcomes.episodes), "train_collisions_total": outcomes.collisions,
+    }
+    write_json(partial / "result.json", result)
+    shutil.rmtree(partial / "checkpoint", ignore_errors=True)
+    replace_dir(partial, final)
+    return result
+
+
+def _dqn_kwargs(preset: Preset, variant: str, checkpoint: Path) -> dict:
+    recipe = preset.train.finetune if variant == "drl_gpt" else preset.train.scratch
+    kwargs = {**preset.train.common, **recipe}
+    policy_kwargs = dict(kwargs.pop("policy_kwargs", {}))
+    if variant == "drl_gpt":
+        policy_kwargs = gpt_policy_kwargs(checkpoint, **policy_kwargs)
+    elif variant == "gpt_scratch":
+        # the ablation's "GPT architecture from scratch": the pretrained model's architecture, random weights
+        policy_kwargs.setdefault("gpt_config", dataclasses.asdict(read_checkpoint_config(checkpoint)["gpt_config"]))
+    return {**kwargs, "policy_kwargs": policy_kwargs or None}
+
+
+class _ProgressMessages(BaseCallback):
+    """Reports env steps to the main process's progress bar, every 250 steps."""
+
+    def __init__(self, queue: Any, name: str) -> None:
+        super().__init__()
+        self.queue, self.name = queue, name
+
+    def _on_step(self) -> bool:
+        if self.n_calls % 250 == 0:
+            self.queue.put((self.name, 250))
+        return True

@@ -1,0 +1,101 @@
+"""The reproduction end to end: the `quick` preset as shipped (what CI smoke-tests), stage reuse, and a run
+killed mid-training that resumes from its checkpoint without redoing finished stages."""
+
+import csv
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from PIL import Image
+
+from intersection_gym.reproduce import PresetError, load_preset, reproduce
+from intersection_gym.reproduce.__main__ import main
+
+REPORT_FILES = ("report.md", "results.json", "table2.csv", "table3.csv", "transfer.csv", "training.csv",
+                "fig7_safe_distance.png", "fig8_episode_return.png", "fig9_heatmaps.png", "learning_curves.png",
+                "filmstrip.png", "crossing.gif")
+TINY = ["demos.episodes=12", "train.steps=800", "train.variants=['drl_gpt']", "evaluate.episodes=2",
+        "transfer.episodes=1", "evaluate.baselines=['rbs', 'expert']"]
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("quick")
+    assert main(["--preset", "quick", "--out", str(out), "--no-progress"]) == 0
+    return out
+
+
+def test_the_quick_preset_writes_every_report_file_and_they_parse(quick_run):
+    report = quick_run / "report"
+    for name in REPORT_FILES:
+        assert (report / name).stat().st_size > 0, name
+    preset = load_preset("quick")
+    results = json.loads((report / "results.json").read_text())
+    for split in ("trs", "tes"):
+        assert set(results["table2"][split]) >= {"drl_gpt", "rbs", "fls", "dijkstra", "expert"}
+        for row in results["table2"][split].values():
+            assert row["episodes"] == preset.evaluate.episodes
+            assert row["success_rate"] + row["collision_rate"] + row["timeout_rate"] == pytest.approx(1.0)
+    assert set(results["table2"]["tes"]) >= {"mlp", "gpt_scratch", "bc", "bc_no_attention"}  # the ablation
+    assert results["table2"]["tes"]["expert"]["ade"] == 0.0
+    assert set(results["transfer"]) == set(preset.transfer.settings)
+    with open(report / "table2.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    assert {(r["split"], r["method"]) for r in rows} >= {("tes", "drl_gpt"), ("trs", "rbs")}
+    assert 0.0 <= float(rows[0]["success_rate"]) <= 1.0
+    with open(report / "table3.csv") as handle:
+        assert {r["method"] for r in csv.DictReader(handle)} == {"mlp", "bc_no_attention", "bc", "gpt_scratch",
+                                                                 "drl_gpt"}
+    for name in REPORT_FILES:
+        if name.endswith((".png", ".gif")):
+            with Image.open(report / name) as image:
+                image.verify()
+    text = (report / "report.md").read_text()
+    assert "## Table 2 analogue: TES" in text and "## Table 3 analogue: ablation" in text
+    curves = {r["variant"]: r for r in results["training"]}
+    assert curves["drl_gpt"]["eval_steps"] == [0, 400, 800, 1200]
+
+
+def test_finished_stages_are_reused_and_a_different_preset_is_refused(quick_run):
+    model = quick_run / "runs" / "mlp_seed0" / "model.zip"
+    before = model.stat().st_mtime_ns, (quick_run / "eval" / "tes" / "rbs.json").stat().st_mtime_ns
+    table = (quick_run / "report" / "table2.csv").read_text()
+    reproduce(load_preset("quick"), quick_run, progress=False)
+    after = model.stat().st_mtime_ns, (quick_run / "eval" / "tes" / "rbs.json").stat().st_mtime_ns
+    assert after == before  # nothing retrained or re-evaluated
+    assert (quick_run / "report" / "table2.csv").read_text() == table  # same numbers from the same artifacts
+    with pytest.raises(PresetError, match=r"different preset \(sections \['train'\] differ\)"):
+        reproduce(load_preset("quick", ["train.steps=1600"]), quick_run, progress=False)
+
+
+def test_a_run_killed_mid_training_resumes_from_its_checkpoint(tmp_path):
+    out = tmp_path / "killed"
+    command = [sys.executable, "-m", "intersection_gym.reproduce", "--preset", "quick", "--out", str(out),
+               "--no-progress", *(f"--set={o}" for o in TINY)]
+    process = subprocess.Popen(command, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    manifest = out / "runs" / ".drl_gpt_seed0.partial" / "checkpoint" / "checkpoint.json"
+    deadline = time.monotonic() + 240
+    while not manifest.exists():
+        assert process.poll() is None, process.stderr.read().decode()[-2000:]
+        assert time.monotonic() < deadline, "no checkpoint within 240 s"
+        time.sleep(0.1)
+    time.sleep(random.Random(0).uniform(0.0, 1.0))  # somewhere after the first checkpoint
+    os.killpg(process.pid, signal.SIGKILL)  # the run and every worker it spawned
+    process.wait()
+    assert not (out / "runs" / "drl_gpt_seed0").exists()  # nothing finished-looking was left half-done
+    demos_time = (out / "demos").stat().st_mtime_ns
+    gpt_time = (out / "gpt" / "config.json").stat().st_mtime_ns
+
+    reproduce(load_preset("quick", TINY), out, progress=False)
+    result = json.loads((out / "runs" / "drl_gpt_seed0" / "result.json").read_text())
+    assert result["steps"] == 800 and result["resumed_at"] and result["resumed_at"][0] % 400 == 0
+    assert result["eval_steps"] == [0, 400, 800]  # earlier evaluations kept, the grid continued
+    assert (out / "demos").stat().st_mtime_ns == demos_time  # finished stages not redone
+    assert (out / "gpt" / "config.json").stat().st_mtime_ns == gpt_time
+    assert not (out / "runs" / ".drl_gpt_seed0.partial").exists()
+    assert (out / "report" / "report.md").is_file()
