@@ -6,31 +6,41 @@ trusts, never a truncated file under the real name.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import shutil
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 
-def write_text(path: str | os.PathLike[str], text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename."""
+@contextlib.contextmanager
+def replacing(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a temporary path next to ``path``; when the block ends without error, the file written there becomes
+    ``path`` (readable by others, like a normally created file), else it is removed."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}")
+    os.close(fd)
+    tmp = Path(name)
     try:
-        with os.fdopen(fd, "w", newline="") as handle:
-            handle.write(text)
+        yield tmp
+        os.chmod(tmp, 0o644)  # mkstemp makes files private (0600)
         os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_text(path: str | os.PathLike[str], text: str) -> Path:
+    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename."""
+    with replacing(path) as tmp:
+        tmp.write_text(text, newline="")
+    return Path(path)
 
 
 def write_json(path: str | os.PathLike[str], value: Any) -> Path:
@@ -40,16 +50,9 @@ def write_json(path: str | os.PathLike[str], value: Any) -> Path:
 
 def save_figure(figure: Any, path: str | os.PathLike[str], **savefig_kwargs: Any) -> Path:
     """Save a matplotlib figure atomically (the format comes from ``path``'s suffix)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
-    try:
+    with replacing(path) as tmp:
         figure.savefig(tmp, **savefig_kwargs)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return Path(path)
 
 
 def replace_dir(source: Path, destination: Path) -> Path:

@@ -15,6 +15,7 @@ COMMANDS = {
     "convert-interaction": "intersection_gym.data.interaction",
     "convert-ngsim": "intersection_gym.data.ngsim",
     "reproduce": "intersection_gym.reproduce.__main__",
+    "sweep": "intersection_gym.reproduce.sweep",
 }
 
 

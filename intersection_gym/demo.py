@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import gymnasium as gym
@@ -21,6 +19,7 @@ from tqdm import tqdm
 
 from intersection_gym import ENV_ID
 from intersection_gym.actions import ACCELERATE, DECELERATE, KEEP
+from intersection_gym.atomic_files import replacing, write_text
 
 POLICIES = {"accelerate": ACCELERATE, "keep": KEEP, "decelerate": DECELERATE, "sumo": KEEP}
 
@@ -58,10 +57,8 @@ def write_gif(path: Path, seed: int) -> int:
         duration_ms = int(1000 / env.metadata["render_fps"])
     finally:
         env.close()
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".gif.tmp")
-    os.close(fd)
-    frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=duration_ms, loop=0)
-    os.replace(tmp, path)
+    with replacing(path) as tmp:
+        frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=duration_ms, loop=0)
     return len(frames)
 
 
@@ -78,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'policy':<12}{'success':>9}{'collision':>11}{'timeout':>9}   ({args.episodes} episodes each)")
     for name, counts in results.items():
         print(f"{name:<12}{counts['success']:>9}{counts['collision']:>11}{counts['timeout']:>9}")
-    (args.out / "outcomes.json").write_text(json.dumps(results, indent=2))
+    write_text(args.out / "outcomes.json", json.dumps(results, indent=2))
     frames = write_gif(args.out / "demo.gif", args.seed)
     print(f"wrote {args.out / 'demo.gif'} ({frames} frames) and {args.out / 'outcomes.json'}")
     return 0

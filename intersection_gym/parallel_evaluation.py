@@ -58,11 +58,10 @@ def load_decision_maker(spec: DecisionMakerSpec, config: IntersectionConfig) -> 
 
         return make_decision_maker(spec.name, config)
     if spec.kind == "dqn":
-        from stable_baselines3 import DQN
-
         import sb3_gpt  # noqa: F401  (registers GPTQPolicy for models that use it)
+        from intersection_gym.training_callbacks import load_dqn
 
-        return DQN.load(spec.path, device="cpu")
+        return load_dqn(spec.path, device="cpu")
     from sb3_gpt import ClonedPolicy, load_checkpoint
 
     model, _ = load_checkpoint(spec.path)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -13,19 +13,28 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 
+from intersection_gym.atomic_files import write_json
+
 
 class SeededEvalCallback(EvalCallback):
     """SB3's :class:`EvalCallback`, but every evaluation replays the same episodes: the eval env is re-seeded with
     ``eval_seed`` before each one, so success rates at different training steps are measured on the same
     scenarios (and ``evaluations_successes`` is comparable across runs). With ``evaluate_at_start`` it also
     evaluates before the first update (step 0: the initial, e.g. pretrained, policy). Pass ``log_path``: SB3 keeps
-    ``evaluations_timesteps`` / ``evaluations_successes`` (and writes ``evaluations.npz``) only then.
+    ``evaluations_timesteps`` / ``evaluations_successes`` (and writes ``evaluations.npz``) only then. With
+    ``best_success_dir`` the model is saved there, as ``best_model_<step>.zip``, whenever an evaluation's success
+    rate beats every earlier one (model selection on the validation episodes; ``best_success`` and
+    ``best_success_step`` say which file is the best; a file is named by its step so that a resumed run's state
+    never points at a model saved after its checkpoint).
     """
 
-    def __init__(self, eval_env: Any, eval_seed: int, evaluate_at_start: bool = True, **kwargs: Any) -> None:
+    def __init__(self, eval_env: Any, eval_seed: int, evaluate_at_start: bool = True,
+                 best_success_dir: str | os.PathLike[str] | None = None, **kwargs: Any) -> None:
         super().__init__(eval_env, **kwargs)
         self.eval_seed = int(eval_seed)
         self.evaluate_at_start = evaluate_at_start
+        self.best_success_dir = None if best_success_dir is None else Path(best_success_dir)
+        self.best_success, self.best_success_step = -1.0, -1
 
     def _on_training_start(self) -> None:
         super()._on_training_start()
@@ -33,22 +42,39 @@ class SeededEvalCallback(EvalCallback):
             self._on_step()  # n_calls == 0 is a multiple of eval_freq: evaluates now
 
     def _on_step(self) -> bool:
-        if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+        evaluating = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
+        if evaluating:
             self.eval_env.seed(self.eval_seed)
-        return super()._on_step()
+        keep_going = super()._on_step()
+        if evaluating and self.evaluations_successes:
+            success = float(np.mean(self.evaluations_successes[-1]))
+            if success > self.best_success:  # the earliest of equally good policies
+                self.best_success, self.best_success_step = success, self.num_timesteps
+                if self.best_success_dir is not None:
+                    self.model.save(self.best_success_file(self.num_timesteps))
+        return keep_going
 
     _STATE = ("evaluations_timesteps", "evaluations_results", "evaluations_length", "evaluations_successes")
+
+    def best_success_file(self, step: int) -> Path:
+        """Where the policy of the evaluation at ``step`` is saved when it is the best so far."""
+        if self.best_success_dir is None:
+            raise ValueError("no best_success_dir was given")
+        return self.best_success_dir / f"best_model_{step}.zip"
 
     def state(self) -> dict:
         """The evaluations so far, JSON-able (for :class:`ResumableCheckpoint`)."""
         return {name: np.asarray(getattr(self, name)).tolist() for name in self._STATE} | {
-            "best_mean_reward": float(self.best_mean_reward)}
+            "best_mean_reward": float(self.best_mean_reward), "best_success": self.best_success,
+            "best_success_step": self.best_success_step}
 
     def restore(self, state: dict) -> None:
         """Continue from :meth:`state` (a resumed run: its earlier evaluations are kept, none is redone)."""
         for name in self._STATE:
             setattr(self, name, [list(v) if isinstance(v, list) else v for v in state[name]])
-        self.best_mean_reward = state["best_mean_reward"]
+        best = state["best_mean_reward"]
+        self.best_mean_reward = -np.inf if best is None else float(best)  # JSON keeps -inf as null
+        self.best_success, self.best_success_step = state["best_success"], state["best_success_step"]
         self.evaluate_at_start = False
 
 
@@ -120,27 +146,33 @@ class ResumableCheckpoint(BaseCallback):
         model, replay = f"model_{step}.zip", f"replay_{step}.pkl"
         self.model.save(self.folder / model)
         self.model.save_replay_buffer(self.folder / replay)
-        manifest = {"num_timesteps": step, "model": model, "replay": replay, "state": self.state()}
-        fd, tmp = tempfile.mkstemp(dir=self.folder, prefix=".checkpoint.", suffix=".tmp")
-        with os.fdopen(fd, "w") as handle:
-            json.dump(manifest, handle)
-        os.replace(tmp, self.folder / self.MANIFEST)
+        write_json(self.folder / self.MANIFEST,
+                   {"num_timesteps": step, "model": model, "replay": replay, "state": self.state()})
         for old in [*self.folder.glob("model_*.zip"), *self.folder.glob("replay_*.pkl")]:
             if old.name not in (model, replay):
                 old.unlink()
         return self.folder / self.MANIFEST
 
 
+def load_dqn(path: str | os.PathLike[str], **load_kwargs: Any) -> Any:
+    """``DQN.load`` without its spurious warning for models trained with ``n_steps > 1`` (SB3 says n_steps is
+    "ignored" because the saved replay-buffer class is ``NStepReplayBuffer``; the buffer it builds keeps n_steps).
+    The file is SB3's zip, which holds pickles: load only your own models."""
+    from stable_baselines3 import DQN
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"`n_steps=\d+` is ignored")
+        return DQN.load(path, **load_kwargs)
+
+
 def load_resumable(folder: str | os.PathLike[str], env: Any, **load_kwargs: Any) -> tuple[Any, dict] | None:
     """The DQN saved by :class:`ResumableCheckpoint` in ``folder`` with its replay buffer, attached to ``env``,
     and the manifest (``num_timesteps``, callbacks' ``state``); ``None`` if there is no complete checkpoint."""
-    from stable_baselines3 import DQN
-
     folder = Path(folder)
     manifest_path = folder / ResumableCheckpoint.MANIFEST
     if not manifest_path.is_file():
         return None
     manifest = json.loads(manifest_path.read_text())
-    model = DQN.load(folder / manifest["model"], env=env, **load_kwargs)
+    model = load_dqn(folder / manifest["model"], env=env, **load_kwargs)
     model.load_replay_buffer(folder / manifest["replay"])
     return model, manifest

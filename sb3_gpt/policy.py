@@ -149,6 +149,12 @@ class GPTQPolicy(DQNPolicy):
         self.optimizer.register_step_pre_hook(_apply_lr_scale)
         self.optimizer.register_step_post_hook(_remove_lr_scale)
 
+    def set_training_mode(self, mode: bool) -> None:
+        """SB3 calls this before every ``predict`` and every gradient step; ``nn.Module.train`` walks every
+        submodule (about 0.7 ms for this network, 6% of a DQN run's time), so do it only when the mode changes."""
+        if self.training != mode or self.q_net.training != mode:
+            super().set_training_mode(mode)
+
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         del data["features_extractor_class"], data["features_extractor_kwargs"]  # fixed by this class

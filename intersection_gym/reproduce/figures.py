@@ -22,17 +22,24 @@ HEATMAP_EXTENT = 60.0  # m around the junction centre
 HEATMAP_CELL = 3.0  # m
 
 
-def safe_distance_boxplots(path: Path, min_gaps: Mapping[str, Mapping[str, Sequence[float]]]) -> Path:
-    """Figure 7: per split (panel) and method (box), the per-episode smallest gap to any vehicle (m)."""
-    splits = list(min_gaps)
-    fig, axes = plt.subplots(1, len(splits), figsize=(5.5 * len(splits), 4), squeeze=False, sharey=True)
-    for ax, split in zip(axes[0], splits):
-        methods = list(min_gaps[split])
-        data = [[g for g in min_gaps[split][m] if g is not None and math.isfinite(g)] or [math.nan] for m in methods]
-        ax.boxplot(data, showfliers=True, flierprops={"markersize": 2})
-        ax.set_xticks(range(1, len(methods) + 1), methods, rotation=20)
-        ax.set(title=split.upper(), ylabel="safe distance: min gap per episode (m)")
-        ax.grid(axis="y", alpha=0.3)
+def safe_distance_boxplots(path: Path, gaps: Mapping[str, Mapping[str, Mapping[str, Sequence[float]]]]) -> Path:
+    """Figure 7: box plots of per-episode safe distance per method (box), split (column) and statistic (row).
+
+    :param gaps: ``{statistic label: {split: {method: per-episode values (m)}}}``; non-finite values (episodes
+        that never saw a vehicle) are left out.
+    """
+    statistics, splits = list(gaps), list(next(iter(gaps.values())))
+    fig, axes = plt.subplots(len(statistics), len(splits), figsize=(5.5 * len(splits), 3.6 * len(statistics)),
+                             squeeze=False, sharey="row")
+    for row, statistic in enumerate(statistics):
+        for col, split in enumerate(splits):
+            ax, values = axes[row][col], gaps[statistic][split]
+            methods = list(values)
+            data = [[g for g in values[m] if g is not None and math.isfinite(g)] or [math.nan] for m in methods]
+            ax.boxplot(data, showfliers=True, flierprops={"markersize": 2})
+            ax.set_xticks(range(1, len(methods) + 1), methods, rotation=20)
+            ax.set(title=f"{split.upper()}: {statistic}", ylabel="m")
+            ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
     save_figure(fig, path, dpi=110)
     plt.close(fig)
@@ -66,20 +73,30 @@ def route_heatmaps(path: Path, samples: Mapping[str, Mapping[str, np.ndarray]]) 
     """
     edges = np.arange(-HEATMAP_EXTENT, HEATMAP_EXTENT + HEATMAP_CELL, HEATMAP_CELL)
     methods = list(samples)
-    fig, axes = plt.subplots(len(methods), 2, figsize=(8, 3.4 * len(methods)), squeeze=False)
-    for row, method in enumerate(methods):
+    columns = (("gap", "mean gap to nearest vehicle (m)", "viridis"), ("speed", "mean speed (m/s)", "magma"))
+    maps: dict[tuple[str, str], np.ndarray] = {}
+    for method in methods:
         s = samples[method]
-        for col, (key, label, cmap) in enumerate((("gap", "mean gap to nearest vehicle (m)", "viridis"),
-                                                  ("speed", "mean speed (m/s)", "magma"))):
+        for key, _, _ in columns:
             values = np.asarray(s[key], dtype=float)
             keep = np.isfinite(values)
             x, y, v = np.asarray(s["x"])[keep], np.asarray(s["y"])[keep], values[keep]
             total, _, _ = np.histogram2d(x, y, bins=[edges, edges], weights=v)
             count, _, _ = np.histogram2d(x, y, bins=[edges, edges])
             with np.errstate(invalid="ignore", divide="ignore"):
-                mean = np.where(count > 0, total / count, np.nan)
+                maps[(method, key)] = np.where(count > 0, total / count, np.nan)
+    # one colour scale per column, so that methods compare by colour
+    limits = {}
+    for key, _, _ in columns:
+        values = np.concatenate([maps[(m, key)].ravel() for m in methods])
+        values = values[np.isfinite(values)]
+        limits[key] = (values.min(), values.max()) if len(values) else (None, None)
+    fig, axes = plt.subplots(len(methods), 2, figsize=(8, 3.4 * len(methods)), squeeze=False)
+    for row, method in enumerate(methods):
+        for col, (key, label, cmap) in enumerate(columns):
             ax = axes[row][col]
-            image = ax.imshow(mean.T, origin="lower", extent=(edges[0], edges[-1], edges[0], edges[-1]), cmap=cmap)
+            image = ax.imshow(maps[(method, key)].T, origin="lower", extent=(edges[0], edges[-1], edges[0], edges[-1]),
+                              cmap=cmap, vmin=limits[key][0], vmax=limits[key][1])
             fig.colorbar(image, ax=ax, fraction=0.046)
             ax.set(title=f"{method}: {label}", xlabel="x (m)", ylabel="y (m)")
             ax.title.set_fontsize(9)

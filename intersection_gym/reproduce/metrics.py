@@ -11,7 +11,9 @@ Definitions, each tested on hand-made episodes in ``tests/intersection_gym/test_
 - **sudden brakes**: decisions whose realised ego acceleration is at or below
   :data:`~intersection_gym.episode_summary.SUDDEN_BRAKE_THRESHOLD` (the env counts them per episode); reported
   per 100 episodes.
-- **safe distance** (m): per episode, the smallest gap to any vehicle (the box plots use these values).
+- **safe distance** (m): per episode, the smallest gap to any vehicle (the box plots use these values; the
+  tables show their median); **mean gap** (m): per episode, the gap to the nearest vehicle averaged over its
+  decisions, then averaged over episodes (episodes that never saw a vehicle are left out of both).
 - **episode return**: the sum of the env's rewards over the episode.
 
 Methods with several training seeds are summarised per seed, then as mean and std over seeds.
@@ -29,8 +31,6 @@ import numpy as np
 from intersection_gym.evaluation import OUTCOMES
 
 RATE_KEYS = tuple(f"{o}_rate" for o in OUTCOMES)
-TABLE_KEYS = ("success_rate", "collision_rate", "ade", "fde", "travel_time", "sudden_brakes_per_100",
-              "safe_distance_median", "episode_return")
 
 
 def displacement_errors(trajectory: Sequence[Sequence[float]],
@@ -78,6 +78,8 @@ def run_metrics(records: Sequence[Mapping[str, Any]],
     out["travel_time"] = statistics.fmean(times) if times else math.nan
     out["sudden_brakes_per_100"] = 100.0 * sum(int(r["sudden_brakes"]) for r in records) / n
     out |= safe_distance_stats([_gap(r["min_gap"]) for r in records])
+    time_averaged = [_gap(r["mean_gap"]) for r in records if math.isfinite(_gap(r["mean_gap"]))]
+    out["mean_gap"] = statistics.fmean(time_averaged) if time_averaged else math.nan
     out["episode_return"] = statistics.fmean(float(r["episode_return"]) for r in records)
     return out
 

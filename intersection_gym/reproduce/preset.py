@@ -58,6 +58,7 @@ class PretrainSection:
 @dataclass(frozen=True)
 class TrainSection:
     steps: int = 20_000
+    n_envs: int = 1
     variants: tuple[str, ...] = TRAINED_VARIANTS
     eval_every: int = 4_000
     eval_episodes: int = 50
@@ -70,6 +71,7 @@ class TrainSection:
 @dataclass(frozen=True)
 class EvaluateSection:
     episodes: int = 1000
+    model: str = "best"
     baselines: tuple[str, ...] = BASELINES
     ablation_splits: tuple[str, ...] = ("tes",)
 
@@ -91,7 +93,7 @@ SECTIONS: dict[str, type] = {
     "evaluate": EvaluateSection, "transfer": TransferSection, "report": ReportSection,
 }
 _MINIMUM = {"run.workers": 1, "demos.episodes": 2, "pretrain.context_length": 1, "pretrain.d_model": 8,
-            "pretrain.epochs": 1, "pretrain.batch_size": 1, "train.steps": 1, "train.eval_every": 1,
+            "pretrain.epochs": 1, "pretrain.batch_size": 1, "train.steps": 1, "train.n_envs": 1, "train.eval_every": 1,
             "train.eval_episodes": 1, "train.checkpoint_every": 1, "evaluate.episodes": 1, "transfer.episodes": 0,
             "report.clip_frames": 1}
 
@@ -129,11 +131,11 @@ def load_preset(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Pres
     """Read a shipped preset (``"quick"``, ``"paper"``) or a TOML file, apply ``section.key=value`` overrides
     (values in TOML syntax, e.g. ``train.steps=2000``, ``run.seeds=[0, 1]``) and validate."""
     path = Path(name_or_path)
-    if path.suffix == ".toml" or path.exists():
+    if path.suffix == ".toml" or path.is_file():
         if not path.is_file():
             raise PresetError(f"preset file {str(path)!r} does not exist")
         text, name = path.read_text(), path.stem
-    elif str(name_or_path) in shipped_presets():
+    elif str(name_or_path) in shipped_presets():  # a shipped name, even if a folder of that name is here
         name = str(name_or_path)
         text = (resources.files("intersection_gym") / "presets" / f"{name}.toml").read_text()
     else:
@@ -225,6 +227,7 @@ def _check_choices(preset: Preset) -> None:
             raise PresetError(f"{key} = {list(values)!r}: {bad} not allowed; expected some of {list(allowed)}")
 
     within("train.variants", preset.train.variants, TRAINED_VARIANTS)
+    within("evaluate.model", (preset.evaluate.model,), ("best", "last"))
     within("evaluate.baselines", preset.evaluate.baselines, BASELINES)
     within("evaluate.ablation_splits", preset.evaluate.ablation_splits, SPLITS)
     within("transfer.methods", preset.transfer.methods, (*TRAINED_VARIANTS, *BASELINES, "bc"))
@@ -233,6 +236,10 @@ def _check_choices(preset: Preset) -> None:
     if "expert" not in preset.evaluate.baselines:
         raise PresetError("evaluate.baselines must include 'expert': ADE/FDE are measured against its trajectories")
     train = preset.train
+    for key in ("eval_every", "checkpoint_every"):
+        if getattr(train, key) % train.n_envs:
+            raise PresetError(f"train.{key} = {getattr(train, key)} must be a multiple of train.n_envs = "
+                              f"{train.n_envs} (each vector step is n_envs env steps)")
     if train.checkpoint_every % train.eval_every:
         raise PresetError(f"train.checkpoint_every = {train.checkpoint_every} must be a multiple of "
                           f"train.eval_every = {train.eval_every} (a resumed run keeps the evaluation grid)")

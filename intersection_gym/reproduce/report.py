@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from intersection_gym.atomic_files import replace_dir, write_json, write_text
+from intersection_gym.atomic_files import replace_dir, replacing, write_json, write_text
 from intersection_gym.reproduce import figures
 from intersection_gym.reproduce.metrics import over_seeds, run_metrics
 from intersection_gym.reproduce.pipeline import evaluation_jobs, load_job
@@ -39,7 +39,7 @@ ABLATION = ("mlp", "bc_no_attention", "bc", "gpt_scratch", "drl_gpt")  # the pap
 TABLE2_COLUMNS = (("success_rate", "success (%)", 100, 2), ("collision_rate", "collision (%)", 100, 2),
                   ("timeout_rate", "timeout (%)", 100, 2), ("ade", "ADE (m)", 1, 2), ("fde", "FDE (m)", 1, 2),
                   ("travel_time", "travel time (s)", 1, 2), ("sudden_brakes_per_100", "sudden brakes / 100 ep", 1, 1),
-                  ("safe_distance_median", "median safe distance (m)", 1, 2),
+                  ("safe_distance_median", "median safe distance (m)", 1, 2), ("mean_gap", "mean gap (m)", 1, 2),
                   ("episode_return", "episode return", 1, 2))
 
 
@@ -136,10 +136,11 @@ def _write_figures(folder: Path, jobs: Mapping[tuple, list[dict]], table2: Seque
         return [records for (g, s, m), records in jobs.items() if g == "eval" and s == split
                 and method_group(m) == group]
 
-    gaps = {split.upper(): {group: [r["min_gap"] for rs in pooled(split, group) for r in rs] for group in table2}
-            for split in SPLITS}
-    paths = [figures.safe_distance_boxplots(folder / "fig7_safe_distance.png",
-                                            {s.lower(): v for s, v in gaps.items()})]
+    gaps = {label: {split: {group: [r[key] for rs in pooled(split, group) for r in rs] for group in table2}
+                    for split in SPLITS}
+            for key, label in (("mean_gap", "time-averaged gap to the nearest vehicle per episode"),
+                               ("min_gap", "smallest gap per episode"))}
+    paths = [figures.safe_distance_boxplots(folder / "fig7_safe_distance.png", gaps)]
     returns = {group: np.mean([[r["episode_return"] for r in rs] for rs in pooled("tes", group)], axis=0)
                for group in table2}
     paths.append(figures.episode_return_curves(folder / "fig8_episode_return.png", returns))
@@ -166,15 +167,15 @@ def _write_clip(folder: Path, preset: Preset, out: Path, jobs: Mapping[tuple, li
     none): ``crossing.gif`` (every decision) and ``filmstrip.png`` (``report.clip_frames`` of them)."""
     import gymnasium as gym
     from PIL import Image
-    from stable_baselines3 import DQN
 
     import sb3_gpt  # noqa: F401
     from intersection_gym import ENV_ID
+    from intersection_gym.training_callbacks import load_dqn
 
     name = run_name("drl_gpt", preset.run.seeds[0])
     records = jobs[("eval", "tes", name)]
     chosen = next((r for r in records if r["outcome"] == "success"), records[0])
-    model = DQN.load(out / "runs" / name / "model.zip", device="cpu")
+    model = load_dqn(out / "runs" / name / "model.zip", device="cpu")
     config = preset.env_config(observation={"history_length": history_length(preset, "drl_gpt")})
     env = gym.make(ENV_ID, config=config, render_mode="rgb_array")
     frames, times = [], []
@@ -197,9 +198,9 @@ def _write_clip(folder: Path, preset: Preset, out: Path, jobs: Mapping[tuple, li
                       .astype(int))
     figures.filmstrip(folder / "filmstrip.png", [frames[i] for i in picks], [f"t = {times[i]:.1f} s" for i in picks])
     images = [Image.fromarray(f) for f in frames]
-    tmp = folder / ".crossing.gif.tmp"
-    images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
-    os.replace(tmp, folder / "crossing.gif")
+    with replacing(folder / "crossing.gif") as tmp:
+        images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=int(1000 / fps),
+                       loop=0)
     return {"run": name, "seed": chosen["seed"], "outcome": outcome, "decisions": len(frames) - 1}
 
 
@@ -239,7 +240,9 @@ def _markdown(preset: Preset, meta: Mapping[str, Any], tables: Mapping[str, Any]
     lines += ["", "## Figures", "",
               "Learning curves (validation success on the same validation seeds; collisions during training):", "",
               "![learning curves](learning_curves.png)", "",
-              "Figure 7 analogue, safe distance per episode:", "", "![safe distance](fig7_safe_distance.png)", "",
+              "Figure 7 analogue, safe distance per episode (top: the gap to the nearest vehicle averaged over the "
+              "episode; bottom: its minimum, which passing oncoming traffic caps at 1.4 m, the lane width minus a car "
+              "width):", "", "![safe distance](fig7_safe_distance.png)", "",
               "Figure 8 analogue, return per episode:", "", "![episode return](fig8_episode_return.png)", "",
               "Figure 9 analogue, mean gap and speed along the route (TES):", "", "![heatmaps](fig9_heatmaps.png)",
               "", f"The trained agent ({clip['run']}) on TES seed {clip['seed']} ({clip['outcome']}, "

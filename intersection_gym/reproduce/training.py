@@ -5,7 +5,9 @@ method), ``gpt_scratch`` (the same architecture, random initialisation) and ``ml
 episodes are drawn from TRS (:class:`~intersection_gym.scenario_seeds.TrainingScenarios`); the learning curve
 evaluates the greedy policy on the same validation seeds every ``train.eval_every`` steps.
 
-Layout: a finished run is ``runs/<variant>_seed<k>/`` (``model.zip`` and ``result.json``). While it trains it
+Layout: a finished run is ``runs/<variant>_seed<k>/``: ``model.zip`` (the policy the evaluation uses: with
+``evaluate.model = "best"``, the one with the best validation success, earliest of ties; with ``"last"`` the final
+one), ``last_model.zip``, ``best_model_<step>.zip`` and ``result.json``. While it trains it
 lives in ``runs/.<variant>_seed<k>.partial/``, checkpointed (model + replay buffer + curves) every
 ``train.checkpoint_every`` steps; a run started again with the same folder resumes from the last complete
 checkpoint. It is renamed to its final name only when done, so a finished-looking run is always complete.
@@ -16,6 +18,7 @@ generators' states: a resumed run is a valid run of the same recipe, not bit-ide
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import shutil
 import time
@@ -27,10 +30,11 @@ import numpy as np
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
 from intersection_gym import ENV_ID
 from intersection_gym.atomic_files import replace_dir, write_json
+from intersection_gym.config import IntersectionConfig
 from intersection_gym.reproduce.preset import Preset
 from intersection_gym.scenario_seeds import VALIDATION_SEEDS, TrainingScenarios
 from intersection_gym.training_callbacks import (
@@ -65,16 +69,25 @@ def train_run(preset: Preset, runs_dir: Path, checkpoint: Path, variant: str, se
     final, partial = runs_dir / name, runs_dir / f".{name}.partial"
     if (final / "result.json").is_file():
         return json.loads((final / "result.json").read_text())
+    if (partial / "result.json").is_file():  # finished, but stopped before the rename
+        shutil.rmtree(partial / "checkpoint", ignore_errors=True)
+        replace_dir(partial, final)
+        return json.loads((final / "result.json").read_text())
     partial.mkdir(parents=True, exist_ok=True)
     train_cfg = preset.train
     config = preset.env_config(observation={"history_length": history_length(preset, variant)})
-    env = Monitor(TrainingScenarios(gym.make(ENV_ID, config=config)))
-    eval_env = DummyVecEnv([lambda: Monitor(gym.make(ENV_ID, config=config))])  # its own SUMO, in a worker process
+    env = training_env(config, train_cfg.n_envs)
+    # its own SUMO (in a worker process), wrapped like the training env, as SB3's EvalCallback expects
+    if train_cfg.n_envs == 1:
+        eval_env = DummyVecEnv([lambda: Monitor(gym.make(ENV_ID, config=config))])
+    else:
+        eval_env = VecMonitor(DummyVecEnv([lambda: gym.make(ENV_ID, config=config)]))
     evaluations = SeededEvalCallback(eval_env, eval_seed=VALIDATION_SEEDS.start,
-                                     n_eval_episodes=train_cfg.eval_episodes, eval_freq=train_cfg.eval_every,
-                                     deterministic=True, log_path=str(partial), verbose=0)
+                                     n_eval_episodes=train_cfg.eval_episodes,
+                                     eval_freq=train_cfg.eval_every // train_cfg.n_envs, deterministic=True,
+                                     log_path=str(partial), best_success_dir=partial, verbose=0)
     outcomes = EpisodeOutcomeCallback()
-    saver = ResumableCheckpoint(partial / "checkpoint", train_cfg.checkpoint_every,
+    saver = ResumableCheckpoint(partial / "checkpoint", train_cfg.checkpoint_every // train_cfg.n_envs,
                                 state=lambda: {"evaluations": evaluations.state(), "outcomes": outcomes.state(),
                                                "resumed_at": resumed_at, "seconds": seconds_before + elapsed()})
     resumed_at: list[int] = []
@@ -98,13 +111,13 @@ def train_run(preset: Preset, runs_dir: Path, checkpoint: Path, variant: str, se
             model.set_random_seed(seed + model.num_timesteps)  # a fresh, reproducible draw after the resume
         callbacks = [evaluations, outcomes, saver]
         if progress is not None:
-            callbacks.append(_ProgressMessages(progress, name))
+            callbacks.append(_ProgressMessages(progress, name, train_cfg.n_envs))
         remaining = train_cfg.steps - model.num_timesteps
         if remaining > 0:
             model.learn(remaining, callback=CallbackList(callbacks), reset_num_timesteps=loaded is None,
                         progress_bar=False)
         seconds = seconds_before + elapsed()
-        model.save(partial / "model.zip")
+        model.save(partial / "last_model.zip")
     finally:
         env.close()
         eval_env.close()
@@ -118,10 +131,33 @@ def train_run(preset: Preset, runs_dir: Path, checkpoint: Path, variant: str, se
         "train_collisions": outcomes.collision_curve(steps).tolist(),
         "train_episodes": len(outcomes.episodes), "train_collisions_total": outcomes.collisions,
     }
-    write_json(partial / "result.json", result)
+    if preset.evaluate.model == "best":
+        step, success = evaluations.best_success_step, evaluations.best_success
+        chosen = evaluations.best_success_file(step)
+    else:
+        step, success, chosen = int(model.num_timesteps), result["eval_success"][-1], partial / "last_model.zip"
+    shutil.copyfile(chosen, partial / "model.zip")
+    for stale in partial.glob("best_model_*.zip"):
+        if stale != chosen:
+            stale.unlink()
+    result["evaluated_model"] = {"which": preset.evaluate.model, "step": step, "validation_success": success}
+    write_json(partial / "result.json", result)  # last: a partial folder with result.json is complete
     shutil.rmtree(partial / "checkpoint", ignore_errors=True)
     replace_dir(partial, final)
     return result
+
+
+def training_env(config: IntersectionConfig, n_envs: int = 1) -> Any:
+    """The env DQN trains on: episodes drawn from TRS; with ``n_envs > 1``, that many simulator processes
+    (SB3's ``SubprocVecEnv``, one libsumo simulation each; SB3 seeds them ``seed, seed + 1, ...``)."""
+    if n_envs == 1:
+        return Monitor(TrainingScenarios(gym.make(ENV_ID, config=config)))
+    factory = functools.partial(_make_training_env, config.to_dict())
+    return VecMonitor(SubprocVecEnv([factory] * n_envs, start_method="spawn"))
+
+
+def _make_training_env(config: dict) -> gym.Env:
+    return TrainingScenarios(gym.make(f"intersection_gym:{ENV_ID}", config=config))
 
 
 def _dqn_kwargs(preset: Preset, variant: str, checkpoint: Path) -> dict:
@@ -139,11 +175,11 @@ def _dqn_kwargs(preset: Preset, variant: str, checkpoint: Path) -> dict:
 class _ProgressMessages(BaseCallback):
     """Reports env steps to the main process's progress bar, every 250 steps."""
 
-    def __init__(self, queue: Any, name: str) -> None:
+    def __init__(self, queue: Any, name: str, n_envs: int) -> None:
         super().__init__()
-        self.queue, self.name = queue, name
+        self.queue, self.name, self.n_envs = queue, name, n_envs
 
     def _on_step(self) -> bool:
         if self.n_calls % 250 == 0:
-            self.queue.put((self.name, 250))
+            self.queue.put((self.name, 250 * self.n_envs))
         return True

@@ -48,8 +48,9 @@ def test_safe_distance_statistics_leave_out_empty_roads():
 
 
 def record(seed, outcome, travel_time, brakes, min_gap, ret, trajectory):
+    mean_gap = None if min_gap is None else min_gap + 3.0
     return {"seed": seed, "outcome": outcome, "travel_time": travel_time, "sudden_brakes": brakes,
-            "min_gap": min_gap, "episode_return": ret, "trajectory": trajectory}
+            "min_gap": min_gap, "mean_gap": mean_gap, "episode_return": ret, "trajectory": trajectory}
 
 
 def test_run_metrics_of_known_episodes():
@@ -65,6 +66,7 @@ def test_run_metrics_of_known_episodes():
     assert m["travel_time"] == 11.0  # successful episodes only
     assert m["sudden_brakes_per_100"] == pytest.approx(100.0)  # 3 brakes in 3 episodes
     assert m["safe_distance_median"] == 2.0  # of 4.0 and 0.0; the empty road is left out
+    assert m["mean_gap"] == 5.0  # of the time-averaged gaps 7.0 and 3.0
     assert m["episode_return"] == pytest.approx(-2 / 3)
     assert math.isnan(run_metrics(records[2:], expert)["travel_time"])
     with pytest.raises(ValueError, match="no episode"):

@@ -59,6 +59,12 @@ def test_the_quick_preset_writes_every_report_file_and_they_parse(quick_run):
     assert "## Table 2 analogue: TES" in text and "## Table 3 analogue: ablation" in text
     curves = {r["variant"]: r for r in results["training"]}
     assert curves["drl_gpt"]["eval_steps"] == [0, 400, 800, 1200]
+    for run in curves.values():  # the evaluated policy: the best on the validation episodes (earliest of ties)
+        chosen = run["evaluated_model"]
+        assert chosen["which"] == "best" and chosen["validation_success"] == max(run["eval_success"])
+        assert chosen["step"] == run["eval_steps"][run["eval_success"].index(max(run["eval_success"]))]
+        folder = quick_run / "runs" / f"{run['variant']}_seed0"
+        assert (folder / f"best_model_{chosen['step']}.zip").read_bytes() == (folder / "model.zip").read_bytes()
 
 
 def test_finished_stages_are_reused_and_a_different_preset_is_refused(quick_run):
@@ -99,3 +105,30 @@ def test_a_run_killed_mid_training_resumes_from_its_checkpoint(tmp_path):
     assert (out / "gpt" / "config.json").stat().st_mtime_ns == gpt_time
     assert not (out / "runs" / ".drl_gpt_seed0.partial").exists()
     assert (out / "report" / "report.md").is_file()
+
+
+def test_training_on_two_simulator_processes(tmp_path):
+    from intersection_gym.reproduce.pipeline import stage_demos, stage_pretrain
+    from intersection_gym.reproduce.training import train_run
+
+    preset = load_preset("quick", [*TINY, "train.n_envs=2", "train.steps=400", "train.eval_every=200",
+                                   "train.checkpoint_every=200"])
+    demos = stage_demos(preset, tmp_path, False, False)
+    checkpoint = stage_pretrain(preset, tmp_path, demos, True, False, False)
+    result = train_run(preset, tmp_path / "runs", checkpoint, "drl_gpt", seed=0)
+    assert result["steps"] == 400 and result["eval_steps"] == [0, 200, 400]
+    assert result["train_episodes"] >= 2
+    with pytest.raises(PresetError, match="multiple of train.n_envs = 3"):
+        load_preset("quick", ["train.n_envs=3"])
+
+
+def test_the_same_preset_gives_the_same_report_numbers_on_a_rerun(tmp_path):
+    """Issue 8's reproducibility: two runs from scratch (demonstrations, pretraining, DQN, evaluation)."""
+    tables = []
+    for name in ("first", "second"):
+        report = reproduce(load_preset("quick", TINY), tmp_path / name, progress=False)
+        results = json.loads((report / "results.json").read_text())
+        tables.append((results["table2"], results["transfer"],
+                       [{k: v for k, v in r.items() if k not in ("train_seconds", "env_steps_per_s")}
+                        for r in results["training"]]))
+    assert tables[0] == tables[1]

@@ -52,6 +52,12 @@ def test_bad_values_name_the_key_and_what_is_allowed(override, message):
         load_preset("quick", [override])
 
 
+def test_a_shipped_name_wins_over_a_folder_of_that_name(tmp_path, monkeypatch):
+    (tmp_path / "paper").mkdir()  # e.g. an output folder called paper
+    monkeypatch.chdir(tmp_path)
+    assert load_preset("paper").name == "paper"
+
+
 def test_unknown_presets_and_broken_files(tmp_path):
     with pytest.raises(PresetError, match=r"neither a TOML file nor a shipped preset \['paper', 'quick'\]"):
         load_preset("papr")

@@ -155,3 +155,13 @@ def test_q_init_scale_and_offset_keep_the_greedy_action(make_env, pretrained_che
     assert _state_equal(model.q_net, model.q_net_target)
     with pytest.raises(ValueError, match="q_init_scale must be > 0"):
         DQN("GPTQPolicy", make_env(None), policy_kwargs={**kwargs, "q_init_scale": 0.0}, **SMALL_DQN)
+
+
+def test_training_mode_reaches_every_submodule(make_env) -> None:
+    model = DQN("GPTQPolicy", make_env(), learning_starts=10)
+    policy = model.policy
+    for mode in (True, False, False, True, True, False):  # repeated modes are skipped, changes are not
+        policy.set_training_mode(mode)
+        assert all(m.training == mode for m in policy.q_net.modules())
+    obs = make_env().observation_space.sample()
+    assert [policy.predict(obs, deterministic=True)[0] for _ in range(3)] == [policy.predict(obs)[0]] * 3

@@ -1,0 +1,199 @@
+"""The reproduction's training stage as Ray Tune trials: seeds x hyperparameters on a Ray cluster.
+
+    intersection-gym sweep --preset quick --out runs/sweep \\
+        --grid "train.finetune.learning_rate=[3e-5, 1e-4]" [--variant drl_gpt] [--address auto]
+
+Each trial is one DQN run (:func:`~intersection_gym.reproduce.training.train_run`) of the preset with one point
+of the grid, for one of ``run.seeds``; it then evaluates its greedy policy on the first ``evaluate.episodes`` TES
+seeds and reports the Table 2 metrics to Tune. Demonstrations, pretraining and the expert's TES episodes (the
+ADE/FDE reference) are made once, by the driver, exactly as :mod:`~intersection_gym.reproduce.pipeline` makes
+them. The results land in the report format: ``<out>/sweep/report.md``, ``trials.csv`` (one row per trial) and
+``results.json``, with one row per grid point (mean +- std over seeds).
+
+Ray runs locally unless ``--address`` names a cluster (``auto``: the one this machine is part of;
+``ray://<head>:10001``: a remote head). Every trial needs the output folder, so on a cluster ``--out`` must be on
+storage all nodes share. Needs the ``ray`` extra: ``pip install "intersection-gym[ray]"``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import shlex
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from intersection_gym.atomic_files import write_json, write_text
+from intersection_gym.reproduce.metrics import over_seeds, run_metrics
+from intersection_gym.reproduce.preset import Preset, PresetError, load_preset, preset_from_dict, tomllib
+
+TRIAL_CPUS = 1  # a trial runs one training simulation (its evaluation env adds a short-lived second one)
+
+
+def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
+    """``["train.finetune.learning_rate=[3e-5, 1e-4]", ...]`` -> ``{key: values}`` (TOML lists)."""
+    grid: dict[str, list[Any]] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        try:
+            values = tomllib.loads(f"v = {raw.strip()}")["v"] if sep else None
+        except tomllib.TOMLDecodeError:
+            values = None
+        if not isinstance(values, list) or not values:
+            raise PresetError(f"--grid {item!r}: expected section.key=[value, ...], a non-empty TOML list")
+        grid[key.strip()] = values
+    return grid
+
+
+def grid_points(grid: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
+    """Every combination of the grid's values (one empty point for an empty grid)."""
+    keys = list(grid)
+    return [dict(zip(keys, combination)) for combination in itertools.product(*(grid[k] for k in keys))]
+
+
+def with_point(preset: Preset, point: Mapping[str, Any]) -> Preset:
+    """``preset`` with the grid point's ``section.key`` values set (validated like any preset)."""
+    data = json.loads(json.dumps(preset.to_dict()))
+    name = data.pop("name")
+    for key, value in point.items():
+        node = data
+        *parents, last = key.split(".")
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[last] = value
+    return preset_from_dict(data, name=name)
+
+
+def sweep(preset: Preset, out: Path | str, grid: Mapping[str, Sequence[Any]], *, variant: str = "drl_gpt",
+          address: str | None = None, progress: bool = True, command: str | None = None) -> Path:
+    """Run the trials (grid points x ``run.seeds``) on Ray Tune and write the report; return its folder."""
+    import ray
+    from ray import tune
+
+    from intersection_gym.parallel_evaluation import DecisionMakerSpec, EvaluationJob, evaluate_jobs
+    from intersection_gym.reproduce.pipeline import job_path, stage_demos, stage_pretrain
+    from intersection_gym.scenario_seeds import first_seeds
+
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    points = grid_points(grid)
+    for point in points:
+        with_point(preset, point)  # refuse a bad grid before anything runs
+    demos = stage_demos(preset, out, False, progress)
+    stage_pretrain(preset, out, demos, True, False, progress)
+    expert_key = ("eval", "tes", "expert")
+    if not job_path(out, expert_key).is_file():
+        from intersection_gym.evaluation import method_config
+
+        seeds = tuple(first_seeds("tes", preset.evaluate.episodes))
+        config = method_config("expert", preset.env_config()).to_dict()
+        records = evaluate_jobs({expert_key: EvaluationJob(DecisionMakerSpec("baseline", name="expert"), config,
+                                                            seeds)}, workers=preset.run.workers,
+                                progress=progress, desc="expert")[expert_key]
+        write_json(job_path(out, expert_key), {"method": "expert", "records": records})
+
+    space = {"point": tune.grid_search(list(range(len(points)))), "seed": tune.grid_search(list(preset.run.seeds))}
+    trainable = tune.with_parameters(_trial, preset=preset, points=points, out=str(out), variant=variant)
+    if not ray.is_initialized():
+        ray.init(address=address, num_cpus=None if address else preset.run.workers, include_dashboard=False,
+                 log_to_driver=False, configure_logging=False)
+    tuner = tune.Tuner(tune.with_resources(trainable, {"cpu": TRIAL_CPUS}), param_space=space,
+                       tune_config=tune.TuneConfig(metric="success_rate", mode="max"),
+                       run_config=tune.RunConfig(name="sweep", storage_path=str(out / "ray_results"),
+                                                 verbose=1 if progress else 0))
+    results = tuner.fit()
+    errors = [str(r.error) for r in results if r.error is not None]
+    if errors:
+        raise RuntimeError(f"{len(errors)} trial(s) failed; the first: {errors[0]}")
+    trials = [dict(r.metrics["trial"]) for r in results]
+    return write_sweep_report(out, preset, points, trials, variant, command)
+
+
+def _trial(config: Mapping[str, Any], preset: Preset, points: Sequence[dict], out: str, variant: str) -> None:
+    """One Tune trial: train, evaluate on TES, report the metrics (and where its episode records are)."""
+    import torch
+    from ray import tune
+
+    from intersection_gym.evaluation import evaluate_decision_maker
+    from intersection_gym.reproduce.training import history_length, run_name, train_run
+    from intersection_gym.scenario_seeds import first_seeds
+
+    torch.set_num_threads(1)
+    root = Path(out)
+    point, seed = points[config["point"]], int(config["seed"])
+    trial_preset = with_point(preset, point)
+    runs_dir = root / "sweep" / f"point{config['point']}"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    result = train_run(trial_preset, runs_dir, root / "gpt", variant, seed)
+    name = run_name(variant, seed)
+    import sb3_gpt  # noqa: F401
+    from intersection_gym.training_callbacks import load_dqn
+
+    model = load_dqn(runs_dir / name / "model.zip", device="cpu")
+    env_config = trial_preset.env_config(observation={"history_length": history_length(trial_preset, variant)})
+    records = evaluate_decision_maker(model, env_config, first_seeds("tes", trial_preset.evaluate.episodes),
+                                      progress=False)
+    records_path = runs_dir / name / "tes.json"
+    write_json(records_path, {"records": records})
+    expert = {r["seed"]: r for r in json.loads((root / "eval" / "tes" / "expert.json").read_text())["records"]}
+    metrics = run_metrics(records, expert)
+    trial = {"point": config["point"], "params": point, "seed": seed, "records": str(records_path),
+             "train_seconds": result["train_seconds"], "train_collisions": result["train_collisions_total"],
+             "final_validation_success": result["eval_success"][-1], **metrics}
+    tune.report({"success_rate": metrics["success_rate"], "collision_rate": metrics["collision_rate"],
+                 "trial": trial})
+
+
+def write_sweep_report(out: Path, preset: Preset, points: Sequence[dict], trials: Sequence[dict], variant: str,
+                       command: str | None) -> Path:
+    """``<out>/sweep/report.md``, ``trials.csv`` and ``results.json``: one row per grid point, mean +- std over
+    seeds, in the columns of the reproduction's Table 2."""
+    from intersection_gym.reproduce.report import TABLE2_COLUMNS, _table, _write_csv
+
+    folder = out / "sweep"
+    rows: dict[str, dict[str, float]] = {}
+    for index, point in enumerate(points):
+        per_seed = [{k: t[k] for k in t if isinstance(t[k], (int, float)) and k not in ("point", "seed")}
+                    for t in trials if t["point"] == index]
+        label = ", ".join(f"{k}={v}" for k, v in point.items()) or "preset"
+        rows[label] = over_seeds(per_seed)
+    lines = [f"# Sweep: `{variant}` on Ray Tune, preset `{preset.name}`", "",
+             f"Command: `{command or 'intersection-gym sweep'}`  ",
+             f"{len(trials)} trials = {len(points)} grid points x seeds {list(preset.run.seeds)}; each evaluated on "
+             f"the first {preset.evaluate.episodes} TES seeds; `a ± b` is mean ± std over seeds.", "",
+             *_table(rows, list(rows), TABLE2_COLUMNS), ""]
+    _write_csv(folder / "trials.csv", [{k: v for k, v in t.items() if k != "params"} |
+                                       {f"param:{k}": v for k, v in t["params"].items()} for t in trials])
+    write_json(folder / "results.json", {"preset": preset.to_dict(), "variant": variant, "points": points,
+                                         "rows": rows, "trials": list(trials)})
+    write_text(folder / "report.md", "\n".join(lines) + "\n")
+    return folder
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = argparse.ArgumentParser(prog="intersection-gym sweep", description=__doc__.split("\n")[0])
+    parser.add_argument("--preset", default="quick", help="a shipped preset or a TOML file (default: quick)")
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--grid", action="append", default=[], metavar="SECTION.KEY=[V1, V2]",
+                        help="a hyperparameter and its values (TOML list); repeatable: the grid is their product")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    parser.add_argument("--variant", default="drl_gpt", choices=("drl_gpt", "gpt_scratch", "mlp"))
+    parser.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    try:
+        preset = load_preset(args.preset, args.overrides)
+        folder = sweep(preset, args.out, parse_grid(args.grid), variant=args.variant, address=args.address,
+                       progress=not args.no_progress, command="intersection-gym sweep " + shlex.join(argv))
+    except PresetError as error:
+        parser.error(str(error))
+    print(f"report: {folder / 'report.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
