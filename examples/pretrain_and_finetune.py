@@ -35,9 +35,11 @@ def main() -> None:
     print("validation action accuracy:", history[-1]["val_accuracy"])
     checkpoint = save_checkpoint(model, args.out / "gpt", env.observation_space, env.action_space, overwrite=True)
 
-    agent = DQN("GPTQPolicy", env, learning_rate=3e-5, exploration_initial_eps=0.02, exploration_final_eps=0.02,
-                learning_starts=1000, target_update_interval=2000, train_freq=8,
-                policy_kwargs=gpt_policy_kwargs(checkpoint, q_init_scale=2.0, q_init_offset=5.0))
+    # the fine-tuning recipe of the paper preset (intersection_gym/presets/paper.toml, chosen on validation seeds)
+    agent = DQN("GPTQPolicy", env, learning_rate=3e-4, exploration_initial_eps=0.2, exploration_final_eps=0.05,
+                exploration_fraction=0.2, learning_starts=1000, target_update_interval=1000, batch_size=128,
+                buffer_size=100_000, n_steps=3,
+                policy_kwargs=gpt_policy_kwargs(checkpoint, q_init_scale=0.5, q_init_offset=0.0))
     agent.learn(args.steps)
     agent.save(args.out / "drl_gpt.zip")
     env.close()
