@@ -51,7 +51,7 @@ def reproduce(preset: Preset, out: Path | str, *, force: bool = False, progress:
     torch.set_num_threads(1)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    _check_same_preset(preset, out, force)
+    check_same_preset(preset, out, force)
     timings = _read_json(out / "timings.json") or {}
 
     def timed(stage: str, done_before: bool, function: Any, *args: Any) -> Any:
@@ -217,7 +217,8 @@ def load_job(out: Path, key: tuple[str, ...]) -> list[dict]:
     return json.loads(job_path(out, key).read_text())["records"]
 
 
-def _check_same_preset(preset: Preset, out: Path, force: bool) -> None:
+def check_same_preset(preset: Preset, out: Path, force: bool) -> None:
+    """Refuse to reuse ``out`` made with another preset (unless ``force``); record ``preset`` there."""
     recorded = _read_json(out / "preset.json")
     current = _comparable(preset.to_dict())
     if recorded is not None and _comparable(recorded) != current and not force:

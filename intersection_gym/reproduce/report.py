@@ -87,17 +87,17 @@ def _write_tables(folder: Path, tables: Mapping[str, Any], table2: Sequence[str]
     for split, methods in tables["eval"].items():
         for method, m in methods.items():
             rows.append({"split": split, "method": method, **m})
-    paths = [_write_csv(folder / "table2.csv", [r for r in rows if r["method"] in table2]),
-             _write_csv(folder / "table3.csv", [r for r in rows if r["method"] in ABLATION]),
-             _write_csv(folder / "transfer.csv", [{"setting": s, "method": m, **v}
+    paths = [write_csv(folder / "table2.csv", [r for r in rows if r["method"] in table2]),
+             write_csv(folder / "table3.csv", [r for r in rows if r["method"] in ABLATION]),
+             write_csv(folder / "transfer.csv", [{"setting": s, "method": m, **v}
                                                   for s, methods in tables["transfer"].items()
                                                   for m, v in methods.items()]),
-             _write_csv(folder / "training.csv", [{k: v for k, v in r.items() if not isinstance(v, list)}
+             write_csv(folder / "training.csv", [{k: v for k, v in r.items() if not isinstance(v, list)}
                                                   for r in runs])]
     return paths
 
 
-def _write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> Path:
+def write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> Path:
     buffer = io.StringIO()
     fields = list(dict.fromkeys(k for r in rows for k in r))
     writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
@@ -116,7 +116,7 @@ def _cell(m: Mapping[str, float], key: str, scale: float, digits: int) -> str:
     return text
 
 
-def _table(methods: Mapping[str, Mapping[str, float]], order: Sequence[str],
+def markdown_table(methods: Mapping[str, Mapping[str, float]], order: Sequence[str],
            columns: Sequence[tuple[str, str, float, int]]) -> list[str]:
     lines = ["| method | runs × episodes | " + " | ".join(c[1] for c in columns) + " |",
              "| --- | ---: | " + " | ".join("---:" for _ in columns) + " |"]
@@ -218,10 +218,10 @@ def _markdown(preset: Preset, meta: Mapping[str, Any], tables: Mapping[str, Any]
              "trajectory in the same scenario.", ""]
     for split in SPLITS:
         lines += [f"## Table 2 analogue: {split.upper()}", "",
-                  *_table(tables["eval"].get(split, {}), table2, TABLE2_COLUMNS), ""]
+                  *markdown_table(tables["eval"].get(split, {}), table2, TABLE2_COLUMNS), ""]
     lines += ["## Table 3 analogue: ablation", ""]
     for split in e.ablation_splits:
-        lines += [f"{split.upper()}:", "", *_table(tables["eval"][split], ABLATION, TABLE2_COLUMNS[:3]), ""]
+        lines += [f"{split.upper()}:", "", *markdown_table(tables["eval"][split], ABLATION, TABLE2_COLUMNS[:3]), ""]
     accuracy = {k: v.get("val_accuracy") for k, v in pretraining.items()}
     lines += [f"Behaviour-cloning validation action accuracy: with vehicle attention {_pct(accuracy['gpt'])}, "
               f"without {_pct(accuracy['gpt_no_attention'])}.", ""]
@@ -229,7 +229,7 @@ def _markdown(preset: Preset, meta: Mapping[str, Any], tables: Mapping[str, Any]
         lines += ["## Transfer: trained on the preset's env, evaluated elsewhere (TES seeds)", ""]
         for setting, methods in tables["transfer"].items():
             lines += [f"`{setting}`: {json.dumps(preset.transfer.settings[setting])}", "",
-                      *_table(methods, list(dict.fromkeys([*table2, *ABLATION])), TABLE2_COLUMNS[:3]), ""]
+                      *markdown_table(methods, list(dict.fromkeys([*table2, *ABLATION])), TABLE2_COLUMNS[:3]), ""]
     lines += ["## Training", "", "| run | env steps | env steps/s | training episodes | training collisions | "
               "validation success, first -> last | resumed at |", "| --- | ---: | ---: | ---: | ---: | --- | --- |"]
     for r in runs:

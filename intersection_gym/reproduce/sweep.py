@@ -18,6 +18,7 @@ storage all nodes share. Needs the ``ray`` extra: ``pip install "intersection-gy
 from __future__ import annotations
 
 import argparse
+import hashlib
 import itertools
 import json
 import shlex
@@ -67,6 +68,13 @@ def with_point(preset: Preset, point: Mapping[str, Any]) -> Preset:
     return preset_from_dict(data, name=name)
 
 
+def point_folder(point: Mapping[str, Any]) -> str:
+    """The folder of a grid point's runs, named by its values (a rerun with another grid never reuses a run of
+    other hyperparameters)."""
+    text = json.dumps(dict(sorted(point.items())))
+    return "point-" + hashlib.sha1(text.encode()).hexdigest()[:10]
+
+
 def sweep(preset: Preset, out: Path | str, grid: Mapping[str, Sequence[Any]], *, variant: str = "drl_gpt",
           address: str | None = None, progress: bool = True, command: str | None = None) -> Path:
     """Run the trials (grid points x ``run.seeds``) on Ray Tune and write the report; return its folder."""
@@ -74,7 +82,7 @@ def sweep(preset: Preset, out: Path | str, grid: Mapping[str, Sequence[Any]], *,
     from ray import tune
 
     from intersection_gym.parallel_evaluation import DecisionMakerSpec, EvaluationJob, evaluate_jobs
-    from intersection_gym.reproduce.pipeline import job_path, stage_demos, stage_pretrain
+    from intersection_gym.reproduce.pipeline import check_same_preset, job_path, stage_demos, stage_pretrain
     from intersection_gym.scenario_seeds import first_seeds
 
     out = Path(out).resolve()
@@ -82,6 +90,7 @@ def sweep(preset: Preset, out: Path | str, grid: Mapping[str, Sequence[Any]], *,
     points = grid_points(grid)
     for point in points:
         with_point(preset, point)  # refuse a bad grid before anything runs
+    check_same_preset(preset, out, force=False)  # the stages it shares with `reproduce` must match
     demos = stage_demos(preset, out, False, progress)
     stage_pretrain(preset, out, demos, True, False, progress)
     expert_key = ("eval", "tes", "expert")
@@ -125,7 +134,7 @@ def _trial(config: Mapping[str, Any], preset: Preset, points: Sequence[dict], ou
     root = Path(out)
     point, seed = points[config["point"]], int(config["seed"])
     trial_preset = with_point(preset, point)
-    runs_dir = root / "sweep" / f"point{config['point']}"
+    runs_dir = root / "sweep" / "runs" / point_folder(point)
     runs_dir.mkdir(parents=True, exist_ok=True)
     result = train_run(trial_preset, runs_dir, root / "gpt", variant, seed)
     name = run_name(variant, seed)
@@ -151,7 +160,7 @@ def write_sweep_report(out: Path, preset: Preset, points: Sequence[dict], trials
                        command: str | None) -> Path:
     """``<out>/sweep/report.md``, ``trials.csv`` and ``results.json``: one row per grid point, mean +- std over
     seeds, in the columns of the reproduction's Table 2."""
-    from intersection_gym.reproduce.report import TABLE2_COLUMNS, _table, _write_csv
+    from intersection_gym.reproduce.report import TABLE2_COLUMNS, markdown_table, write_csv
 
     folder = out / "sweep"
     rows: dict[str, dict[str, float]] = {}
@@ -164,8 +173,8 @@ def write_sweep_report(out: Path, preset: Preset, points: Sequence[dict], trials
              f"Command: `{command or 'intersection-gym sweep'}`  ",
              f"{len(trials)} trials = {len(points)} grid points x seeds {list(preset.run.seeds)}; each evaluated on "
              f"the first {preset.evaluate.episodes} TES seeds; `a ± b` is mean ± std over seeds.", "",
-             *_table(rows, list(rows), TABLE2_COLUMNS), ""]
-    _write_csv(folder / "trials.csv", [{k: v for k, v in t.items() if k != "params"} |
+             *markdown_table(rows, list(rows), TABLE2_COLUMNS), ""]
+    write_csv(folder / "trials.csv", [{k: v for k, v in t.items() if k != "params"} |
                                        {f"param:{k}": v for k, v in t["params"].items()} for t in trials])
     write_json(folder / "results.json", {"preset": preset.to_dict(), "variant": variant, "points": points,
                                          "rows": rows, "trials": list(trials)})
