@@ -160,7 +160,7 @@ def write_dataset(
     import minari
     from minari.data_collector import EpisodeBuffer
 
-    path = Path(path)
+    path = Path(path).absolute()  # Minari resolves a relative data path against itself: it would double it
     if source not in SOURCES:
         raise DatasetError(f"source = {source!r}; expected one of {list(SOURCES)}")
     if not episodes:
@@ -354,7 +354,7 @@ def _replace(built: Path, path: Path) -> None:
 
 
 def _data_dir(path: str | os.PathLike) -> Path:
-    path = Path(path)
+    path = Path(path).absolute()  # see write_dataset
     for candidate in (path / "data", path):
         if (candidate / "metadata.json").is_file() and (candidate / "main_data.hdf5").is_file():
             return candidate

@@ -49,7 +49,7 @@ def reproduce(preset: Preset, out: Path | str, *, force: bool = False, progress:
     import torch
 
     torch.set_num_threads(1)
-    out = Path(out)
+    out = Path(out).absolute()  # run folders and model paths handed to worker processes stay valid
     out.mkdir(parents=True, exist_ok=True)
     check_same_preset(preset, out, force)
     timings = _read_json(out / "timings.json") or {}

@@ -166,3 +166,12 @@ def test_malformed_episodes_are_refused_before_writing(tmp_path):
     with pytest.raises(DatasetError, match=r"infos\['speed'\]"):
         write(tmp_path / "demos", bad)
     assert not (tmp_path / "demos").exists()
+
+
+def test_a_relative_path_works(tmp_path, monkeypatch):
+    """Minari resolves a relative data path against itself; the dataset functions hand it absolute ones."""
+    from intersection_gym.data.expert import collect
+
+    monkeypatch.chdir(tmp_path)
+    collect(3, "relative/demos", first_seed=0, progress=False)
+    assert len(ds.load_split("relative/demos", "train")) + len(ds.load_split("relative/demos", "test")) == 3

@@ -25,9 +25,15 @@ TINY = ["demos.episodes=12", "train.steps=800", "train.variants=['drl_gpt']", "e
 
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("quick")
-    assert main(["--preset", "quick", "--out", str(out), "--no-progress"]) == 0
-    return out
+    """The README's main job, as written: a relative --out, from the folder it is run in."""
+    folder = tmp_path_factory.mktemp("checkout")
+    here = os.getcwd()
+    os.chdir(folder)
+    try:
+        assert main(["--preset", "quick", "--out", "runs/quick", "--no-progress"]) == 0
+    finally:
+        os.chdir(here)
+    return folder / "runs" / "quick"
 
 
 def test_the_quick_preset_writes_every_report_file_and_they_parse(quick_run):
