@@ -11,6 +11,7 @@ nothing is pickled but names and paths.
 
 from __future__ import annotations
 
+import json
 import math
 import multiprocessing
 from collections.abc import Callable, Hashable, Mapping, Sequence
@@ -127,7 +128,7 @@ def _evaluate_chunk(spec: DecisionMakerSpec, config: dict, seeds: Sequence[int])
     from intersection_gym.evaluation import evaluate_decision_maker
 
     resolved = IntersectionConfig.from_dict(config)
-    key = (spec, repr(sorted(resolved.to_dict().items())))
+    key = (spec, json.dumps(resolved.to_dict(), sort_keys=True))
     if key not in _LOADED:
         _LOADED.clear()
         _LOADED[key] = load_decision_maker(spec, resolved)

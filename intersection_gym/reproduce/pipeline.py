@@ -200,16 +200,20 @@ def job_path(out: Path, key: tuple[str, ...]) -> Path:
 def stage_evaluate(preset: Preset, out: Path, force: bool, progress: bool) -> None:
     """Every evaluation job not yet saved, spread over ``run.workers`` processes; each job saved when complete."""
     jobs = evaluation_jobs(preset, out)
-    pending = {k: j for k, j in jobs.items() if force or not job_path(out, k).is_file()}
-    if not pending:
-        return
+    run_jobs(preset, out, {k: j for k, j in jobs.items() if force or not job_path(out, k).is_file()}, progress)
 
+
+def run_jobs(preset: Preset, out: Path, jobs: Mapping[tuple[str, ...], EvaluationJob], progress: bool,
+             desc: str = "evaluate") -> None:
+    """Evaluate ``jobs`` over ``run.workers`` processes, saving each at :func:`job_path` as soon as it is complete
+    (its records, with the spec and env config it was run with)."""
     def save(key: tuple[str, ...], records: list[dict]) -> None:
         write_json(job_path(out, key), {"method": key[-1], "group": key[0], "split_or_setting": key[1],
-                                        "spec": pending[key].spec.__dict__, "config": pending[key].config,
+                                        "spec": jobs[key].spec.__dict__, "config": jobs[key].config,
                                         "records": records})
 
-    evaluate_jobs(pending, workers=preset.run.workers, progress=progress, on_done=save, desc="evaluate")
+    if jobs:
+        evaluate_jobs(jobs, workers=preset.run.workers, progress=progress, on_done=save, desc=desc)
 
 
 def load_job(out: Path, key: tuple[str, ...]) -> list[dict]:

@@ -81,9 +81,14 @@ def sweep(preset: Preset, out: Path | str, grid: Mapping[str, Sequence[Any]], *,
     import ray
     from ray import tune
 
-    from intersection_gym.parallel_evaluation import DecisionMakerSpec, EvaluationJob, evaluate_jobs
-    from intersection_gym.reproduce.pipeline import check_same_preset, job_path, stage_demos, stage_pretrain
-    from intersection_gym.scenario_seeds import first_seeds
+    from intersection_gym.reproduce.pipeline import (
+        check_same_preset,
+        evaluation_jobs,
+        job_path,
+        run_jobs,
+        stage_demos,
+        stage_pretrain,
+    )
 
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -93,16 +98,9 @@ def sweep(preset: Preset, out: Path | str, grid: Mapping[str, Sequence[Any]], *,
     check_same_preset(preset, out, force=False)  # the stages it shares with `reproduce` must match
     demos = stage_demos(preset, out, False, progress)
     stage_pretrain(preset, out, demos, True, False, progress)
-    expert_key = ("eval", "tes", "expert")
+    expert_key = ("eval", "tes", "expert")  # the ADE/FDE reference: the same job as the reproduction's
     if not job_path(out, expert_key).is_file():
-        from intersection_gym.evaluation import method_config
-
-        seeds = tuple(first_seeds("tes", preset.evaluate.episodes))
-        config = method_config("expert", preset.env_config()).to_dict()
-        records = evaluate_jobs({expert_key: EvaluationJob(DecisionMakerSpec("baseline", name="expert"), config,
-                                                            seeds)}, workers=preset.run.workers,
-                                progress=progress, desc="expert")[expert_key]
-        write_json(job_path(out, expert_key), {"method": "expert", "records": records})
+        run_jobs(preset, out, {expert_key: evaluation_jobs(preset, out)[expert_key]}, progress, desc="expert")
 
     space = {"point": tune.grid_search(list(range(len(points)))), "seed": tune.grid_search(list(preset.run.seeds))}
     trainable = tune.with_parameters(_trial, preset=preset, points=points, out=str(out), variant=variant)
