@@ -77,6 +77,9 @@ class EgoConfig:
                             low_open=True)
     max_accel: float = _opt(3.0, "physical acceleration limit (m/s^2)", low=0.0, low_open=True)
     max_decel: float = _opt(4.5, "physical deceleration limit (m/s^2, positive)", low=0.0, low_open=True)
+    emergency_decel: float = _opt(9.0, "SUMO backend: the ego's `emergencyDecel` (m/s^2), how hard SUMO's driver "
+                                  "may brake in an emergency (`ego.control='sumo'`); at least `max_decel` is used",
+                                  low=0.0, low_open=True)
     length: float = _opt(5.0, "vehicle length (m)", low=1.0, high=20.0)
     width: float = _opt(1.8, "vehicle width (m)", low=0.5, high=4.0)
 

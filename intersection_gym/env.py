@@ -210,7 +210,9 @@ class UnsignalisedIntersectionEnv(gym.Env):
     def step(self, action):
         if self._done:
             raise RuntimeError("step() called after the episode ended (or before reset()); call reset() first")
-        if not self.action_space.contains(action):
+        # the common case (a Python or numpy integer in range) without Discrete.contains' conversions
+        in_range = isinstance(action, (int, np.integer)) and 0 <= action < self.action_space.n
+        if not (in_range or self.action_space.contains(action)):
             raise ValueError(f"action = {action!r} is invalid; expected an integer in [0, {self.action_space.n - 1}] "
                              f"({', '.join(f'{i}={a:+.1f} m/s^2' for i, a in enumerate(self._accelerations))})")
         config = self._episode_config

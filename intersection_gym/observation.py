@@ -70,12 +70,17 @@ def nearest_gap(snapshot: WorldSnapshot) -> float:
         return float("inf")
     # Clearance lies in [centre distance - both half diagonals, centre distance]: only vehicles whose lower bound
     # beats the best upper bound can be nearest, usually one or two, so the exact test runs on those alone.
-    distances = np.linalg.norm(vehicles.positions - ego.position, axis=1)
-    radii = 0.5 * np.hypot(vehicles.lengths, vehicles.widths) + 0.5 * math.hypot(ego.length, ego.width)
-    ego_box = (float(ego.position[0]), float(ego.position[1]), ego.heading, ego.length, ego.width)
-    return min(rectangle_clearance(ego_box, (*vehicles.positions[i], vehicles.headings[i], vehicles.lengths[i],
-                                             vehicles.widths[i]))
-               for i in np.flatnonzero(distances - radii <= distances.min()))
+    # Plain floats: faster than numpy for the handful of vehicles around a junction.
+    ex, ey = float(ego.position[0]), float(ego.position[1])
+    positions, headings = vehicles.positions.tolist(), vehicles.headings.tolist()
+    lengths, widths = vehicles.lengths.tolist(), vehicles.widths.tolist()
+    distances = [math.sqrt((x - ex) * (x - ex) + (y - ey) * (y - ey)) for x, y in positions]
+    ego_radius = 0.5 * math.hypot(ego.length, ego.width)
+    best_upper = min(distances)
+    ego_box = (ex, ey, ego.heading, ego.length, ego.width)
+    return min(rectangle_clearance(ego_box, (*positions[i], headings[i], lengths[i], widths[i]))
+               for i, d in enumerate(distances)
+               if d - (0.5 * math.hypot(lengths[i], widths[i]) + ego_radius) <= best_upper)
 
 
 def observation_space(config: IntersectionConfig) -> gym.spaces.Box:
@@ -94,47 +99,55 @@ class ObservationBuilder:
         self.space = observation_space(config)
 
     def build(self, snapshot: WorldSnapshot) -> np.ndarray:
-        # Huge finite inputs may overflow to +-inf (then clipped); non-finite ones raise below: no numpy warnings.
-        with np.errstate(over="ignore", invalid="ignore"):
-            return self._build(snapshot)
-
-    def _build(self, snapshot: WorldSnapshot) -> np.ndarray:
+        # Plain floats, row by row: with at most N rows this is several times faster than numpy on tiny arrays
+        # (the env builds one observation per decision; see docs/benchmarks.md). Huge finite inputs may overflow to
+        # +-inf (then clipped); non-finite ones raise in _check_finite.
         ego, vehicles = snapshot.ego, snapshot.vehicles
-        chosen = np.zeros(0, dtype=np.int64)
-        check = 0.0
+        ex, ey = float(ego.position[0]), float(ego.position[1])
+        rows = [(ex, ey, float(ego.heading), float(ego.speed), float(ego.length), float(ego.acceleration),
+                 ROUTE_CODE[ego.route])]
+        chosen: list[int] = []
+        check = 0.0  # the sum of all centre distances: every position decides who is in range
         if len(vehicles):
-            distances = np.linalg.norm(vehicles.positions - ego.position, axis=1)
-            check = distances.sum()
-            visible = np.flatnonzero(distances <= self.range)
-            chosen = visible[np.argsort(distances[visible], kind="stable")][: self.n_rows - 1]
-        # Row 0 is the ego, rows 1.. the chosen vehicles: one vectorised pass over all of them.
-        centres = np.vstack([ego.position[None], vehicles.positions[chosen]])
-        headings = np.concatenate([[ego.heading], vehicles.headings[chosen]])
-        speeds = np.concatenate([[ego.speed], vehicles.speeds[chosen]])
-        lengths = np.concatenate([[ego.length], vehicles.lengths[chosen]])
-        cos, sin = np.cos(headings), np.sin(headings)
-        cos_e, sin_e = cos[0], sin[0]
-        cos_rel, sin_rel = cos * cos_e + sin * sin_e, sin * cos_e - cos * sin_e  # of heading - ego heading
-        offsets = centres - centres[0]
-        fronts = centres + 0.5 * lengths[:, None] * np.stack([cos, sin], axis=-1)
-        n = len(headings)
+            positions = vehicles.positions.tolist()
+            distances = [math.sqrt((x - ex) * (x - ex) + (y - ey) * (y - ey)) for x, y in positions]
+            check = sum(distances)
+            visible = [i for i, d in enumerate(distances) if d <= self.range]
+            chosen = sorted(visible, key=distances.__getitem__)[: self.n_rows - 1]  # stable: ties keep the order
+            headings, speeds = vehicles.headings.tolist(), vehicles.speeds.tolist()
+            lengths, accelerations = vehicles.lengths.tolist(), vehicles.accelerations.tolist()
+            turns = vehicles.turn_signals.tolist()
+            rows += [(*positions[i], headings[i], speeds[i], lengths[i], accelerations[i], float(turns[i]))
+                     for i in chosen]
+        try:
+            trig = [(math.cos(row[2]), math.sin(row[2])) for row in rows]
+        except ValueError:  # math.cos(inf) or of nan: name the value that is not finite
+            _check_finite(snapshot, np.asarray(chosen, dtype=np.int64))
+            raise
+        cos_e, sin_e = trig[0]
+        v_ego = rows[0][3]
+        scale, speed_scale, half = self.range, self.speed_scale, self.geometry.junction_half_size
         obs = np.zeros((self.n_rows, len(FEATURES)), dtype=np.float64)
-        obs[:n, 0] = 1.0
-        obs[:n, 1] = (offsets[:, 0] * cos_e + offsets[:, 1] * sin_e) / self.range  # ego frame: x forward, y left
-        obs[:n, 2] = (offsets[:, 1] * cos_e - offsets[:, 0] * sin_e) / self.range
-        obs[:n, 3] = (speeds * cos_rel - speeds[0]) / (2.0 * self.speed_scale)  # relative velocity, ego frame
-        obs[:n, 4] = speeds * sin_rel / (2.0 * self.speed_scale)
-        obs[:n, 5] = cos_rel
-        obs[:n, 6] = sin_rel
-        obs[:n, 7] = self.geometry.distance_to_junction(fronts, headings) / self.range
-        obs[:n, 8] = speeds / self.speed_scale
-        obs[:n, 9] = np.concatenate([[ego.acceleration], vehicles.accelerations[chosen]]) / ACCEL_SCALE
-        obs[1:n, 10] = vehicles.turn_signals[chosen]
-        obs[0, 10] = ROUTE_CODE[ego.route]
-        obs[0, 11] = (ego.route_length - ego.route_progress) / self.range
+        total = 0.0
+        for row, ((x, y, _, speed, length, accel, turn), (cos, sin)) in enumerate(zip(rows, trig)):
+            cos_rel, sin_rel = cos * cos_e + sin * sin_e, sin * cos_e - cos * sin_e  # of heading - ego heading
+            dx, dy = x - ex, y - ey
+            fx, fy = x + 0.5 * length * cos, y + 0.5 * length * sin  # the front
+            # signed distance of the front to the junction box (IntersectionGeometry.distance_to_junction)
+            outside = max(max(abs(fx), abs(fy)) - half, 0.0)
+            d_junction = outside if cos * -fx + sin * -fy > 0.0 else -outside
+            values = (1.0,
+                      (dx * cos_e + dy * sin_e) / scale,  # ego frame: x forward, y left
+                      (dy * cos_e - dx * sin_e) / scale,
+                      (speed * cos_rel - v_ego) / (2.0 * speed_scale),  # relative velocity, ego frame
+                      speed * sin_rel / (2.0 * speed_scale),
+                      cos_rel, sin_rel, d_junction / scale, speed / speed_scale, accel / ACCEL_SCALE, turn)
+            obs[row, :11] = values
+            total += sum(values)
+        obs[0, 11] = (ego.route_length - ego.route_progress) / scale
         # One cheap test for the common case; the precise one (which raises) only when it fails.
-        if not math.isfinite(obs.sum() + check):
-            _check_finite(snapshot, chosen)
+        if not math.isfinite(total + obs[0, 11] + check):
+            _check_finite(snapshot, np.asarray(chosen, dtype=np.int64))
         return np.clip(obs, -1.0, 1.0).astype(np.float32)
 
 

@@ -36,6 +36,8 @@ AGENT_SPEED_MODE = 38
 MAX_INSERTION_WAIT = 60.0  # s of simulated time to wait for a free spot to insert the ego
 _VARIABLES = [libsumo.VAR_POSITION, libsumo.VAR_ANGLE, libsumo.VAR_SPEED, libsumo.VAR_ACCELERATION,
               libsumo.VAR_SIGNALS, libsumo.VAR_LENGTH, libsumo.VAR_WIDTH]
+# What each substep reads: who departed (to subscribe), who arrived, who collided.
+_EVENTS = [libsumo.VAR_DEPARTED_VEHICLES_IDS, libsumo.VAR_ARRIVED_VEHICLES_IDS, libsumo.VAR_COLLIDING_VEHICLES_IDS]
 # SSM device values readable over TraCI: the extreme of each measure over the episode so far; before any
 # conflict is logged SUMO returns "" (reported as inf for TTC/PET, 0 for DRAC).
 _SSM_MEASURES = {"minTTC": math.inf, "maxDRAC": 0.0, "minPET": math.inf}
@@ -106,19 +108,22 @@ class SumoBackend(Backend):
 
     def step(self, acceleration: float | None) -> WorldSnapshot:
         dt = self.config.simulation.step_length
+        max_speed = self.config.ego.max_speed
         crashed, arrived, other = False, False, None
         for _ in range(self.config.substeps):
-            if acceleration is not None:
-                speed = libsumo.vehicle.getSpeed(EGO_ID)
-                libsumo.vehicle.setSpeed(EGO_ID, min(max(speed + acceleration * dt, 0.0), self.config.ego.max_speed))
+            if acceleration is not None:  # from the ego's speed after the last substep (its subscription)
+                speed = self._ego_values[libsumo.VAR_SPEED]
+                libsumo.vehicle.setSpeed(EGO_ID, min(max(speed + acceleration * dt, 0.0), max_speed))
             libsumo.simulationStep()
-            for vehicle in libsumo.simulation.getDepartedIDList():
+            events = libsumo.simulation.getSubscriptionResults()  # one call for the three ID lists
+            for vehicle in events[libsumo.VAR_DEPARTED_VEHICLES_IDS]:
                 libsumo.vehicle.subscribe(vehicle, _VARIABLES)
-            for collision in libsumo.simulation.getCollisions():
-                if EGO_ID in (collision.collider, collision.victim):
-                    crashed = True
-                    other = collision.victim if collision.collider == EGO_ID else collision.collider
-            arrived = EGO_ID in libsumo.simulation.getArrivedIDList()
+            if EGO_ID in events[libsumo.VAR_COLLIDING_VEHICLES_IDS]:
+                for collision in libsumo.simulation.getCollisions():
+                    if EGO_ID in (collision.collider, collision.victim):
+                        crashed = True
+                        other = collision.victim if collision.collider == EGO_ID else collision.collider
+            arrived = EGO_ID in events[libsumo.VAR_ARRIVED_VEHICLES_IDS]
             if crashed or arrived:
                 break
             self._ego_values = libsumo.vehicle.getSubscriptionResults(EGO_ID)  # the ego's last state if it arrives
@@ -183,6 +188,7 @@ class SumoBackend(Backend):
             libsumo.vehicle.subscribe(vehicle, _VARIABLES)
         libsumo.vehicle.subscribe(EGO_ID, [*_VARIABLES, libsumo.VAR_DISTANCE])
         self._ego_values = libsumo.vehicle.getSubscriptionResults(EGO_ID)
+        libsumo.simulation.subscribe(_EVENTS)  # a load() drops subscriptions: renewed every episode
 
     def _snapshot(self, crashed: bool, arrived: bool, collision_with: str | None) -> WorldSnapshot:
         time = libsumo.simulation.getTime() - self._t_insert
@@ -224,11 +230,16 @@ def _vehicles(results: dict[str, dict]) -> Vehicles:
         return Vehicles.empty()
     ids = sorted(results)
     P, A, S, ACC, SIG, L, W = _VARIABLES
-    table = np.array([(*r[P], r[A], r[S], r[ACC], r[SIG], r[L], r[W]) for r in map(results.__getitem__, ids)])
-    headings = np.radians(90.0 - table[:, 2])
-    lengths = table[:, 6]
-    centres = table[:, :2] - 0.5 * lengths[:, None] * np.stack([np.cos(headings), np.sin(headings)], axis=-1)
-    signals = table[:, 5].astype(np.int64)
-    turn = ((signals & 2) > 0).astype(np.int8) - (signals & 1).astype(np.int8)  # bit 1 left blinker, bit 0 right
-    return Vehicles(ids=ids, positions=centres, headings=headings, speeds=table[:, 3], accelerations=table[:, 4],
-                    lengths=lengths, widths=table[:, 7], turn_signals=turn)
+    records = [results[i] for i in ids]
+    headings, centres, turns = [], [], []
+    for r in records:  # plain floats: a handful of vehicles, faster than numpy
+        heading = math.radians(90.0 - r[A])
+        (x, y), half = r[P], 0.5 * r[L]
+        headings.append(heading)
+        centres.append((x - half * math.cos(heading), y - half * math.sin(heading)))  # SUMO gives the front
+        turns.append(((r[SIG] & 2) > 0) - (r[SIG] & 1))  # bit 1 left blinker, bit 0 right
+    return Vehicles(ids=ids, positions=np.array(centres), headings=np.array(headings),
+                    speeds=np.array([r[S] for r in records]), accelerations=np.array([r[ACC] for r in records]),
+                    lengths=np.array([r[L] for r in records], dtype=np.float64),
+                    widths=np.array([r[W] for r in records], dtype=np.float64),
+                    turn_signals=np.array(turns, dtype=np.int8))

@@ -110,3 +110,21 @@ def test_cli(tmp_path, capsys):
     assert meta["env_config"]["traffic"]["vehicles_per_hour"]["east"] == 100.0
     assert meta["command"].startswith("python -m intersection_gym.data.collect --episodes 2")
     assert collect_cli.parse_overrides(["a.b=1", "c=x", 'd={"e": 2}']) == {"a": {"b": 1}, "c": "x", "d": {"e": 2}}
+
+
+def test_expert_brakes_within_the_limits_it_is_given():
+    """``ego.max_decel`` and ``ego.emergency_decel`` bound how hard SUMO's driver brakes (its vType's decel and
+    emergencyDecel): within the agent's -3 m/s^2 command when both are 3, harder with the defaults (4.5 / 9)."""
+    from intersection_gym.backends.sumo_demand import routes_xml
+
+    limited = {"ego": {"max_decel": 3.0, "emergency_decel": 3.0}}
+    assert 'decel="3.0" emergencyDecel="3.0"' in routes_xml(IntersectionConfig().updated(limited))
+    hardest = {}
+    for name, config in (("default", None), ("limited", limited)):
+        expert = SumoExpert(config)
+        env = expert.make_env()
+        try:
+            hardest[name] = max(expert.demonstrate(env, seed)[1]["max_deceleration"] for seed in range(4))
+        finally:
+            env.close()
+    assert hardest["limited"] <= 3.0 + 1e-6 < hardest["default"], hardest
