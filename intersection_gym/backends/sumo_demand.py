@@ -40,8 +40,8 @@ def routes_xml(config: IntersectionConfig) -> str:
         f'tau="{traffic.tau}" minGap="{traffic.min_gap}" maxSpeed="{traffic.max_speed}" '
         f'speedFactor="normc(1,{traffic.speed_factor_std},0.2,2)" color="0.2,0.4,0.9"/>',
         f'  <vType id="{EGO_TYPE}" accel="{ego.max_accel}" decel="{ego.max_decel}" '
-        f'emergencyDecel="{max(ego.emergency_decel, ego.max_decel)}" sigma="0" tau="1.0" length="{ego.length}" width="{ego.width}" '
-        f'maxSpeed="{ego.max_speed}" speedFactor="1" color="0.9,0.1,0.1"/>',
+        f'emergencyDecel="{max(ego.emergency_decel, ego.max_decel)}" sigma="0" tau="1.0" length="{ego.length}" '
+        f'width="{ego.width}" maxSpeed="{ego.max_speed}" speedFactor="1" color="0.9,0.1,0.1"/>',
     ]
     for route in ROUTES:
         edges = f"{EGO_ENTRY_ARM}_in {EGO_EXIT_ARM[route]}_out"
