@@ -1,0 +1,196 @@
+"""Recipe exploration on validation seeds only (never TES): what docs/results.md's "After the paper run" reports.
+
+    python benchmarks/validation_study.py train NAME VARIANT SEED [--demos-in-replay DIR] [section.key=value ...]
+    python benchmarks/validation_study.py clone DEMONSTRATOR OUT [--episodes 1000] [--epochs 6] [section.key=value ...]
+    python benchmarks/validation_study.py collisions MODEL.zip [MODEL.zip ...] [--episodes 300]
+
+``train``: one DQN run of the ``paper`` preset with overrides (as ``intersection-gym reproduce --set`` takes them),
+through the reproduction's own ``train_run`` (learning curve on the validation seeds); ``--demos-in-replay`` first
+adds every transition of a demonstration dataset to the replay buffer. ``--gpt`` names the pretrained checkpoint
+(default ``runs/paper/gpt``). Output: ``runs/validation_study/NAME``.
+
+``clone``: demonstrations from ``rbs`` (the rule-based baseline, acting through the agent's actions) or ``expert``
+(SUMO's driver; ``env.*`` overrides go to its env, e.g. ``env.ego.max_decel=3.0``) on TRS seeds, behaviour cloning
+of the GPT as the reproduction does it, and the cloned policy's outcomes on 200 validation seeds.
+
+``collisions``: who each DQN model collides with on validation seeds, by the other vehicle's arm and manoeuvre.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from intersection_gym import ENV_ID
+from intersection_gym.scenario_seeds import VALIDATION_SEEDS
+
+OUT = Path("runs/validation_study")
+
+
+def train(args: argparse.Namespace) -> None:
+    import stable_baselines3
+
+    from intersection_gym.data.dataset import load_episodes
+    from intersection_gym.reproduce import training
+    from intersection_gym.reproduce.preset import load_preset
+
+    if args.demos_in_replay:
+        demos = args.demos_in_replay
+
+        class DemonstrationsInReplay(stable_baselines3.DQN):
+            """DQN whose replay buffer starts with every transition of the demonstrations."""
+
+            def _setup_model(self) -> None:
+                super()._setup_model()
+                for episode in load_episodes(demos):
+                    obs = episode.observations
+                    for t, action in enumerate(episode.actions):
+                        done = bool(episode.terminations[t] or episode.truncations[t])
+                        info = {"TimeLimit.truncated": bool(episode.truncations[t] and not episode.terminations[t])}
+                        self.replay_buffer.add(obs[t][None], obs[t + 1][None], np.array([[action]]),
+                                               np.array([episode.rewards[t]]), np.array([done]), [info])
+
+        training.DQN = DemonstrationsInReplay
+    preset = load_preset("paper", args.overrides)
+    out = OUT / args.name
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    result = training.train_run(preset, out, Path(args.gpt), args.variant, args.seed)
+    print(f"{args.name} {args.variant} seed {args.seed}: {time.perf_counter() - started:.0f} s; validation success at "
+          f"{result['eval_steps']}: {[round(s, 3) for s in result['eval_success']]}; "
+          f"{result['train_collisions_total']} training collisions in {result['train_episodes']} episodes")
+
+
+def clone(args: argparse.Namespace) -> None:
+    from intersection_gym.config import IntersectionConfig
+    from intersection_gym.data.dataset import INFO_KEYS, Episode, load_split, write_dataset
+    from intersection_gym.data.expert import collect
+    from intersection_gym.evaluation import evaluate_decision_maker, make_decision_maker
+    from intersection_gym.observation import observation_space
+    from intersection_gym.reproduce.preset import load_preset
+    from sb3_gpt import ClonedPolicy, GPTConfig, pretrain
+
+    def info_value(info: dict, key: str):
+        return np.asarray(info[key], dtype=np.float64) if key == "position" else info[key]
+
+    env_overrides = load_preset("paper", args.overrides).env  # validated like `reproduce --set env.*`
+    out = Path(args.out)
+    demos = out / "demos"
+    if not demos.exists():
+        if args.demonstrator == "expert":
+            report = collect(args.episodes, demos, first_seed=0, config=env_overrides or None, progress=False)
+            print("expert outcomes", report.outcomes, "label fit: far fraction",
+                  round(report.label_fit["far_fraction"], 3))
+        else:
+            config = IntersectionConfig.from_dict(env_overrides)
+            policy = make_decision_maker(args.demonstrator, config)
+            env = gym.make(ENV_ID, config=config)
+            kept, seed, outcomes = [], -1, collections.Counter()
+            while len(kept) < args.episodes:
+                seed += 1
+                obs, info = env.reset(seed=seed)
+                observations, actions, rewards, terms, truncs = [obs], [], [], [], []
+                infos = {key: [info_value(info, key)] for key in INFO_KEYS}
+                start = np.ones(1, dtype=bool)
+                while True:
+                    action, _ = policy.predict(obs, episode_start=start, deterministic=True)
+                    start = np.zeros(1, dtype=bool)
+                    obs, reward, terminated, truncated, info = env.step(int(action))
+                    observations.append(obs)
+                    actions.append(int(action))
+                    rewards.append(reward)
+                    terms.append(terminated)
+                    truncs.append(truncated)
+                    for key in INFO_KEYS:
+                        infos[key].append(info_value(info, key))
+                    if terminated or truncated:
+                        break
+                summary = info["episode_summary"]
+                outcomes[summary["outcome"]] += 1
+                if summary["outcome"] == "success":
+                    kept.append(Episode(
+                        observations=np.stack(observations).astype(np.float32), actions=np.asarray(actions),
+                        rewards=np.asarray(rewards, dtype=np.float64), terminations=np.asarray(terms),
+                        truncations=np.asarray(truncs), infos={k: np.asarray(v) for k, v in infos.items()},
+                        seed=seed, group=f"seed:{seed}",
+                        metadata={"outcome": "success", "route": summary["route"],
+                                  "travel_time": float(summary["travel_time"]),
+                                  "episode_return": float(summary["episode_return"])}))
+            env.close()
+            print(f"{args.demonstrator} outcomes", dict(outcomes))
+            write_dataset(demos, kept, source="sumo-expert", observation_space=observation_space(config),
+                          action_space=env.action_space, env_config=config.to_dict(), split_unit="seed",
+                          metadata={"demonstrator": args.demonstrator})
+    gpt_config = GPTConfig(n_entities=8, n_features=12, n_actions=3, context_length=1, d_model=64)
+    model, history = pretrain(load_split(demos, "train"), gpt_config, epochs=args.epochs, batch_size=256, lr=1e-3,
+                              val_episodes=load_split(demos, "test"), seed=0, progress=False)
+    records = evaluate_decision_maker(ClonedPolicy(model), None,
+                                      range(VALIDATION_SEEDS.start, VALIDATION_SEEDS.start + 200), progress=False)
+    outcomes = collections.Counter((r["route"], r["outcome"]) for r in records)
+    success = np.mean([r["outcome"] == "success" for r in records])
+    print(f"clone of {args.demonstrator}: validation accuracy {history[-1]['val_accuracy']:.3f}; "
+          f"validation success {success:.3f}; by route {sorted(outcomes.items())}")
+
+
+def collisions(args: argparse.Namespace) -> None:
+    import sb3_gpt  # noqa: F401  (registers GPTQPolicy)
+    from intersection_gym.training_callbacks import load_dqn
+
+    def kind(route: str, other: str) -> str:
+        arm, manoeuvre = other.split(".")[0].split("_")  # background vehicle ids are <arm>_<manoeuvre>.<n>
+        if arm == "south":
+            return "a vehicle of the ego's own arm"
+        if arm == "north":
+            return "north vehicle turning right (merging)" if route == "left" and manoeuvre == "right" else "oncoming"
+        return "major road (east / west)"
+
+    found, episodes = collections.Counter(), 0
+    for path in args.models:
+        model = load_dqn(path, device="cpu")
+        env = gym.make(ENV_ID)
+        for seed in range(VALIDATION_SEEDS.start, VALIDATION_SEEDS.start + args.episodes):
+            obs, info = env.reset(seed=seed)
+            episodes += 1
+            done = False
+            while not done:
+                action, _ = model.predict(obs, deterministic=True)
+                obs, _, terminated, truncated, info = env.step(int(action))
+                done = terminated or truncated
+            if info["crashed"]:
+                found[(info["route"], kind(info["route"], info["collision_with"]))] += 1
+        env.close()
+    print(f"{episodes} episodes, {sum(found.values())} collisions")
+    for (route, other), count in found.most_common():
+        print(f"  ego {route:8s} with {other}: {count}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+    p = commands.add_parser("train")
+    p.add_argument("name")
+    p.add_argument("variant", choices=["drl_gpt", "gpt_scratch", "mlp"])
+    p.add_argument("seed", type=int)
+    p.add_argument("overrides", nargs="*")
+    p.add_argument("--demos-in-replay", default=None)
+    p.add_argument("--gpt", default="runs/paper/gpt")
+    p = commands.add_parser("clone")
+    p.add_argument("demonstrator", choices=["rbs", "fls", "dijkstra", "expert"])
+    p.add_argument("out")
+    p.add_argument("overrides", nargs="*")
+    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--epochs", type=int, default=6)
+    p = commands.add_parser("collisions")
+    p.add_argument("models", nargs="+")
+    p.add_argument("--episodes", type=int, default=300)
+    args = parser.parse_args()
+    {"train": train, "clone": clone, "collisions": collisions}[args.command](args)
+
+
+if __name__ == "__main__":
+    main()
