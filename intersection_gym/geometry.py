@@ -8,8 +8,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 ARM_DIRECTIONS = {"north": (0.0, 1.0), "east": (1.0, 0.0), "south": (0.0, -1.0), "west": (-1.0, 0.0)}
 EGO_ENTRY_ARM = "south"
 EGO_EXIT_ARM = {"left": "west", "straight": "north", "right": "east"}
@@ -30,14 +28,13 @@ class IntersectionGeometry:
     lane_width: float
     junction_half_size: float
 
-    def distance_to_junction(self, front_positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
-        """Signed distance (m) from each vehicle's front to the junction box along its arm.
+    def distance_to_junction(self, front_x: float, front_y: float, cos_heading: float, sin_heading: float) -> float:
+        """Signed distance (m) from a vehicle's front to the junction box along its arm.
 
-        Positive while approaching, 0 inside the box, negative after leaving it (distance driven away).
-        Uses the Chebyshev norm, exact for arm-aligned vehicles on this square layout.
+        Positive while approaching (heading towards the centre), 0 inside the box, negative after leaving it
+        (distance driven away). Uses the Chebyshev norm, exact for arm-aligned vehicles on this square layout.
+        Plain floats: the observation calls it once per row and decision.
         """
-        front_positions = np.asarray(front_positions, dtype=np.float64).reshape(-1, 2)
-        outside = np.maximum(np.abs(front_positions).max(axis=1) - self.junction_half_size, 0.0)
-        heading_vec = np.stack([np.cos(headings), np.sin(headings)], axis=-1).reshape(-1, 2)
-        approaching = np.einsum("ij,ij->i", heading_vec, -front_positions) > 0.0
-        return np.where(approaching, outside, -outside)
+        outside = max(max(abs(front_x), abs(front_y)) - self.junction_half_size, 0.0)
+        approaching = cos_heading * -front_x + sin_heading * -front_y > 0.0
+        return outside if approaching else -outside

@@ -126,16 +126,14 @@ class ObservationBuilder:
             raise
         cos_e, sin_e = trig[0]
         v_ego = rows[0][3]
-        scale, speed_scale, half = self.range, self.speed_scale, self.geometry.junction_half_size
+        scale, speed_scale = self.range, self.speed_scale
         obs = np.zeros((self.n_rows, len(FEATURES)), dtype=np.float64)
         total = 0.0
         for row, ((x, y, _, speed, length, accel, turn), (cos, sin)) in enumerate(zip(rows, trig)):
             cos_rel, sin_rel = cos * cos_e + sin * sin_e, sin * cos_e - cos * sin_e  # of heading - ego heading
             dx, dy = x - ex, y - ey
             fx, fy = x + 0.5 * length * cos, y + 0.5 * length * sin  # the front
-            # signed distance of the front to the junction box (IntersectionGeometry.distance_to_junction)
-            outside = max(max(abs(fx), abs(fy)) - half, 0.0)
-            d_junction = outside if cos * -fx + sin * -fy > 0.0 else -outside
+            d_junction = self.geometry.distance_to_junction(fx, fy, cos, sin)
             values = (1.0,
                       (dx * cos_e + dy * sin_e) / scale,  # ego frame: x forward, y left
                       (dy * cos_e - dx * sin_e) / scale,
