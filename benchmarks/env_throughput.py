@@ -1,11 +1,13 @@
 """Env throughput: random-policy env steps/s, simulated seconds per wall second and reset time.
 
-    python benchmarks/env_throughput.py [--episodes 200] [--highway-episodes 30] [--hw-steps 300]
+    python benchmarks/env_throughput.py [--episodes 200] [--highway-episodes 30] [--hw-steps 300] [--rounds 5]
                                         [--highway-stock-road]
 
 Measures, in one run on one machine, ``UnsignalisedIntersection-v0`` on each backend (SUMO, highway-env) and
 highway-env's stock ``intersection-v0``, then prints the ratios (this machine is shared and noisy: compare the
-ratios, not absolute numbers across runs). Single process, seeded. ``--highway-stock-road`` adds a row for the
+ratios, not absolute numbers across runs). Single process, seeded. The SUMO env and the stock env alternate in
+``--rounds`` rounds (each ``episodes / rounds`` of ours, ``hw-steps / rounds`` of the stock env), so that a slow
+minute of the machine hits both; the per-round ratios show the spread. ``--highway-stock-road`` adds a row for the
 highway backend with highway-env's own ``RegulatedRoad`` / ``RoadNetwork`` methods in place of the backend's
 faster, decision-for-decision identical ones (the speed before that optimisation).
 """
@@ -22,13 +24,13 @@ import numpy as np
 import intersection_gym  # noqa: F401 - registers the env
 
 
-def measure(env: gym.Env, decision_period: float, max_steps: int, max_episodes: int, seed: int = 0) -> dict:
-    """Run a seeded random policy; time resets and steps separately."""
-    env.action_space.seed(seed)
+def run(env: gym.Env, max_steps: int, max_episodes: int, first_seed: int = 0) -> dict:
+    """Run a seeded random policy from ``reset(seed=first_seed)`` on; time resets and steps separately."""
+    env.action_space.seed(first_seed)
     steps, step_time, reset_times, episodes = 0, 0.0, [], 0
     while steps < max_steps and episodes < max_episodes:
         t0 = time.perf_counter()
-        env.reset(seed=seed + episodes)
+        env.reset(seed=first_seed + episodes)
         reset_times.append(time.perf_counter() - t0)
         episodes += 1
         done = False
@@ -39,12 +41,24 @@ def measure(env: gym.Env, decision_period: float, max_steps: int, max_episodes: 
             step_time += time.perf_counter() - t0
             steps += 1
             done = terminated or truncated
+    return {"episodes": episodes, "steps": steps, "step_time": step_time, "reset_times": reset_times}
+
+
+def summarise(runs: list[dict], decision_period: float) -> dict:
+    """Throughput over one or more :func:`run` results of the same env."""
+    steps, step_time = sum(r["steps"] for r in runs), sum(r["step_time"] for r in runs)
+    reset_times = [t for r in runs for t in r["reset_times"]]
     total = step_time + sum(reset_times)
     return {
-        "episodes": episodes, "steps": steps, "steps_per_s": steps / step_time,
+        "episodes": sum(r["episodes"] for r in runs), "steps": steps, "steps_per_s": steps / step_time,
         "steps_per_s_with_resets": steps / total, "sim_s_per_wall_s": steps * decision_period / total,
         "reset_ms_median": 1000 * statistics.median(reset_times),
     }
+
+
+def measure(env: gym.Env, decision_period: float, max_steps: int, max_episodes: int, seed: int = 0) -> dict:
+    """:func:`run` then :func:`summarise`."""
+    return summarise([run(env, max_steps, max_episodes, seed)], decision_period)
 
 
 def main() -> None:
@@ -53,15 +67,29 @@ def main() -> None:
     parser.add_argument("--highway-episodes", type=int, default=30,
                         help="episodes for our env on the highway-env backend (default 30)")
     parser.add_argument("--hw-steps", type=int, default=300, help="steps of stock intersection-v0 (default 300)")
+    parser.add_argument("--rounds", type=int, default=5,
+                        help="alternate ours (SUMO) and intersection-v0 in this many rounds (default 5)")
     parser.add_argument("--highway-stock-road", action="store_true",
                         help="also time the highway backend on highway-env's own road methods (before optimisation)")
     args = parser.parse_args()
 
+    import highway_env  # noqa: F401 - registers intersection-v0
+
     rows = {}
-    env = gym.make("UnsignalisedIntersection-v0")
+    # Ours on SUMO and the stock intersection-v0 alternate in `--rounds` rounds, so that both see the same moments of
+    # a shared machine (measured one after the other, one slow minute moved the ratio by x20).
+    env, stock = gym.make("UnsignalisedIntersection-v0"), gym.make("intersection-v0")
     period = env.unwrapped.config.simulation.decision_period
-    rows["ours: sumo (libsumo)"] = measure(env, period, max_steps=10**9, max_episodes=args.episodes)
+    stock_period = 1.0 / stock.unwrapped.config["policy_frequency"]
+    ours_runs, stock_runs = [], []
+    for r in range(args.rounds):
+        ours_runs.append(run(env, 10**9, args.episodes // args.rounds, first_seed=r * (args.episodes // args.rounds)))
+        stock_runs.append(run(stock, args.hw_steps // args.rounds, 10**9, first_seed=r * 1000))
     env.close()
+    stock.close()
+    rows["ours: sumo (libsumo)"] = summarise(ours_runs, period)
+    round_ratios = [summarise([o], period)["sim_s_per_wall_s"] / summarise([h], stock_period)["sim_s_per_wall_s"]
+                    for o, h in zip(ours_runs, stock_runs)]
 
     env = gym.make("UnsignalisedIntersection-v0", backend="highway")
     rows["ours: highway-env"] = measure(env, period, max_steps=10**9, max_episodes=args.highway_episodes)
@@ -82,12 +110,7 @@ def main() -> None:
         env.close()
         IntersectionRoad.step, IntersectionRoad.enforce_road_rules, IntersectionNetwork.get_closest_lane_index = fast
 
-    import highway_env  # noqa: F401 - registers intersection-v0
-
-    stock = gym.make("intersection-v0")
-    stock_period = 1.0 / stock.unwrapped.config["policy_frequency"]
-    rows["highway-env intersection-v0"] = measure(stock, stock_period, max_steps=args.hw_steps, max_episodes=10**9)
-    stock.close()
+    rows["highway-env intersection-v0"] = summarise(stock_runs, stock_period)
 
     print(f"{'env':<30}{'steps/s':>10}{'w/ resets':>11}{'sim s/s':>10}{'reset ms':>10}{'steps':>8}")
     for name, r in rows.items():
@@ -102,6 +125,7 @@ def main() -> None:
         before, after = rows["ours: highway, stock road"], rows["ours: highway-env"]
         print(f"highway backend, optimised / stock road: steps/s x{after['steps_per_s'] / before['steps_per_s']:.1f}, "
               f"reset x{before['reset_ms_median'] / after['reset_ms_median']:.1f} faster")
+    print(f"sumo / intersection-v0 simulated s per wall s, per round: {', '.join(f'x{r:.1f}' for r in round_ratios)}")
     print(f"(numpy {np.__version__}; decision period ours {period} s, intersection-v0 {stock_period} s)")
 
 
