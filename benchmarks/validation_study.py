@@ -68,15 +68,12 @@ def train(args: argparse.Namespace) -> None:
 
 def clone(args: argparse.Namespace) -> None:
     from intersection_gym.config import IntersectionConfig
-    from intersection_gym.data.dataset import INFO_KEYS, Episode, load_split, write_dataset
-    from intersection_gym.data.expert import collect
+    from intersection_gym.data.dataset import load_split, write_dataset
+    from intersection_gym.data.expert import collect, record_episode
     from intersection_gym.evaluation import evaluate_decision_maker, make_decision_maker
     from intersection_gym.observation import observation_space
     from intersection_gym.reproduce.preset import load_preset
     from sb3_gpt import ClonedPolicy, GPTConfig, pretrain
-
-    def info_value(info: dict, key: str):
-        return np.asarray(info[key], dtype=np.float64) if key == "position" else info[key]
 
     env_overrides = load_preset("paper", args.overrides).env  # validated like `reproduce --set env.*`
     out = Path(args.out)
@@ -90,37 +87,17 @@ def clone(args: argparse.Namespace) -> None:
             config = IntersectionConfig.from_dict(env_overrides)
             policy = make_decision_maker(args.demonstrator, config)
             env = gym.make(ENV_ID, config=config)
+
+            def act(obs: np.ndarray, first: bool) -> int:
+                return int(policy.predict(obs, episode_start=np.array([first]), deterministic=True)[0])
+
             kept, seed, outcomes = [], -1, collections.Counter()
             while len(kept) < args.episodes:
                 seed += 1
-                obs, info = env.reset(seed=seed)
-                observations, actions, rewards, terms, truncs = [obs], [], [], [], []
-                infos = {key: [info_value(info, key)] for key in INFO_KEYS}
-                start = np.ones(1, dtype=bool)
-                while True:
-                    action, _ = policy.predict(obs, episode_start=start, deterministic=True)
-                    start = np.zeros(1, dtype=bool)
-                    obs, reward, terminated, truncated, info = env.step(int(action))
-                    observations.append(obs)
-                    actions.append(int(action))
-                    rewards.append(reward)
-                    terms.append(terminated)
-                    truncs.append(truncated)
-                    for key in INFO_KEYS:
-                        infos[key].append(info_value(info, key))
-                    if terminated or truncated:
-                        break
-                summary = info["episode_summary"]
+                episode, summary = record_episode(env, seed, act)
                 outcomes[summary["outcome"]] += 1
                 if summary["outcome"] == "success":
-                    kept.append(Episode(
-                        observations=np.stack(observations).astype(np.float32), actions=np.asarray(actions),
-                        rewards=np.asarray(rewards, dtype=np.float64), terminations=np.asarray(terms),
-                        truncations=np.asarray(truncs), infos={k: np.asarray(v) for k, v in infos.items()},
-                        seed=seed, group=f"seed:{seed}",
-                        metadata={"outcome": "success", "route": summary["route"],
-                                  "travel_time": float(summary["travel_time"]),
-                                  "episode_return": float(summary["episode_return"])}))
+                    kept.append(episode)
             env.close()
             print(f"{args.demonstrator} outcomes", dict(outcomes))
             write_dataset(demos, kept, source="sumo-expert", observation_space=observation_space(config),

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -82,29 +82,45 @@ class SumoExpert:
 
         :return: the episode (its ``metadata``: outcome, route, travel time, return) and the env's episode summary
         """
-        obs, info = env.reset(seed=seed)
-        observations, actions, rewards, terminations, truncations = [obs], [], [], [], []
-        infos = {key: [_info_value(info, key)] for key in INFO_KEYS}
-        while True:
-            obs, reward, terminated, truncated, info = env.step(KEEP)
-            observations.append(obs)
-            actions.append(info["expert_action"])
-            rewards.append(reward)
-            terminations.append(terminated)
-            truncations.append(truncated)
-            for key in INFO_KEYS:
-                infos[key].append(_info_value(info, key))
-            if terminated or truncated:
-                break
-        summary = info["episode_summary"]
-        episode = Episode(
-            observations=np.stack(observations).astype(np.float32), actions=np.asarray(actions, dtype=np.int64),
-            rewards=np.asarray(rewards, dtype=np.float64), terminations=np.asarray(terminations, dtype=bool),
-            truncations=np.asarray(truncations, dtype=bool), infos={k: np.asarray(v) for k, v in infos.items()},
-            seed=int(seed), group=f"seed:{seed}",
-            metadata={"outcome": summary["outcome"], "route": summary["route"],
-                      "travel_time": float(summary["travel_time"]), "episode_return": float(summary["episode_return"])})
-        return episode, summary
+        return record_episode(env, seed, act=lambda obs, first: KEEP, label=lambda action, info: info["expert_action"])
+
+
+def record_episode(env: gym.Env, seed: int, act: Callable[[np.ndarray, bool], int],
+                   label: Callable[[int, dict[str, Any]], int] | None = None) -> tuple[Episode, dict[str, Any]]:
+    """One episode of ``env`` from ``reset(seed=seed)`` as a demonstration in the dataset format.
+
+    :param act: ``act(observation, first_decision_of_the_episode) -> action`` passed to ``env.step``.
+    :param label: the action stored for a step, from the action taken and the step's ``info``; default: the action
+        taken (a demonstrator that acts through the agent's actions, e.g. a baseline's ``predict``). The SUMO expert
+        labels with ``info["expert_action"]`` instead (its env ignores the action).
+    :return: the episode (its ``metadata``: outcome, route, travel time, return) and the env's episode summary
+    """
+    obs, info = env.reset(seed=seed)
+    observations, actions, rewards, terminations, truncations = [obs], [], [], [], []
+    infos = {key: [_info_value(info, key)] for key in INFO_KEYS}
+    first = True
+    while True:
+        action = int(act(obs, first))
+        first = False
+        obs, reward, terminated, truncated, info = env.step(action)
+        observations.append(obs)
+        actions.append(action if label is None else label(action, info))
+        rewards.append(reward)
+        terminations.append(terminated)
+        truncations.append(truncated)
+        for key in INFO_KEYS:
+            infos[key].append(_info_value(info, key))
+        if terminated or truncated:
+            break
+    summary = info["episode_summary"]
+    episode = Episode(
+        observations=np.stack(observations).astype(np.float32), actions=np.asarray(actions, dtype=np.int64),
+        rewards=np.asarray(rewards, dtype=np.float64), terminations=np.asarray(terminations, dtype=bool),
+        truncations=np.asarray(truncations, dtype=bool), infos={k: np.asarray(v) for k, v in infos.items()},
+        seed=int(seed), group=f"seed:{seed}",
+        metadata={"outcome": summary["outcome"], "route": summary["route"],
+                  "travel_time": float(summary["travel_time"]), "episode_return": float(summary["episode_return"])})
+    return episode, summary
 
 
 @dataclass

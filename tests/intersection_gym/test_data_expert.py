@@ -128,3 +128,36 @@ def test_expert_brakes_within_the_limits_it_is_given():
         finally:
             env.close()
     assert hardest["limited"] <= 3.0 + 1e-6 < hardest["default"], hardest
+
+
+def test_record_episode_stores_a_decision_makers_own_actions(tmp_path):
+    """Any decision-maker acting through the agent's actions can demonstrate: the labels are the actions it took,
+    and replaying them from the same seed gives the same observations (nothing is lost in the recording)."""
+    import gymnasium as gym
+
+    from intersection_gym import ENV_ID
+    from intersection_gym.data.dataset import write_dataset
+    from intersection_gym.data.expert import record_episode
+    from intersection_gym.evaluation import make_decision_maker
+
+    config = IntersectionConfig()
+    policy = make_decision_maker("rbs", config)
+    env = gym.make(ENV_ID, config=config)
+    try:
+        taken = []
+
+        def act(obs, first):
+            action = int(policy.predict(obs, episode_start=np.array([first]), deterministic=True)[0])
+            taken.append(action)
+            return action
+
+        episode, summary = record_episode(env, 7, act)
+        assert episode.actions.tolist() == taken and summary["outcome"] == "success"
+        recorded = iter(list(taken))
+        replayed, _ = record_episode(env, 7, lambda obs, first: next(recorded))
+        np.testing.assert_array_equal(replayed.observations, episode.observations)
+    finally:
+        env.close()
+    path = write_dataset(tmp_path / "rbs", [episode], source="sumo-expert", observation_space=env.observation_space,
+                         action_space=env.action_space, split_unit="seed")
+    assert load_episodes(path)[0].actions.tolist() == taken
