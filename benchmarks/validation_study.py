@@ -68,14 +68,16 @@ def train(args: argparse.Namespace) -> None:
 
 def clone(args: argparse.Namespace) -> None:
     from intersection_gym.config import IntersectionConfig
-    from intersection_gym.data.dataset import load_split, write_dataset
+    from intersection_gym.data.dataset import write_dataset
     from intersection_gym.data.expert import collect, record_episode
     from intersection_gym.evaluation import evaluate_decision_maker, make_decision_maker
     from intersection_gym.observation import observation_space
+    from intersection_gym.reproduce.pipeline import stage_pretrain
     from intersection_gym.reproduce.preset import load_preset
-    from sb3_gpt import ClonedPolicy, GPTConfig, pretrain
+    from sb3_gpt import ClonedPolicy, load_checkpoint
 
-    env_overrides = load_preset("paper", args.overrides).env  # validated like `reproduce --set env.*`
+    preset = load_preset("paper", [*args.overrides, f"pretrain.epochs={args.epochs}"])  # validated like --set
+    env_overrides = preset.env
     out = Path(args.out)
     demos = out / "demos"
     if not demos.exists():
@@ -103,9 +105,10 @@ def clone(args: argparse.Namespace) -> None:
             write_dataset(demos, kept, source="sumo-expert", observation_space=observation_space(config),
                           action_space=env.action_space, env_config=config.to_dict(), split_unit="seed",
                           metadata={"demonstrator": args.demonstrator})
-    gpt_config = GPTConfig(n_entities=8, n_features=12, n_actions=3, context_length=1, d_model=64)
-    model, history = pretrain(load_split(demos, "train"), gpt_config, epochs=args.epochs, batch_size=256, lr=1e-3,
-                              val_episodes=load_split(demos, "test"), seed=0, progress=False)
+    # the reproduction's own pretraining stage (GPT with vehicle attention, the preset's pretrain section)
+    checkpoint = stage_pretrain(preset, out, demos, vehicle_attention=True, force=True, progress=False)
+    model, info = load_checkpoint(checkpoint)
+    history = info["metadata"]["history"]
     records = evaluate_decision_maker(ClonedPolicy(model), None,
                                       range(VALIDATION_SEEDS.start, VALIDATION_SEEDS.start + 200), progress=False)
     outcomes = collections.Counter((r["route"], r["outcome"]) for r in records)
