@@ -2,6 +2,7 @@
 
     python benchmarks/validation_study.py train NAME VARIANT SEED [--demos-in-replay DIR] [section.key=value ...]
     python benchmarks/validation_study.py clone DEMONSTRATOR OUT [--episodes 1000] [--epochs 6] [section.key=value ...]
+    python benchmarks/validation_study.py train NAME drl_gpt SEED --gpt OUT/gpt train.margin_weight=1.0 ...
     python benchmarks/validation_study.py collisions MODEL.zip [MODEL.zip ...] [--episodes 300]
 
 ``train``: one DQN run of the ``paper`` preset with overrides (as ``intersection-gym reproduce --set`` takes them),
@@ -11,7 +12,8 @@ adds every transition of a demonstration dataset to the replay buffer. ``--gpt``
 
 ``clone``: demonstrations from ``rbs`` (the rule-based baseline, acting through the agent's actions) or ``expert``
 (SUMO's driver; ``env.*`` overrides go to its env, e.g. ``env.ego.max_decel=3.0``) on TRS seeds, behaviour cloning
-of the GPT as the reproduction does it, and the cloned policy's outcomes on 200 validation seeds.
+of the GPT (plus DAgger with ``pretrain.dagger_rounds=N``) by the reproduction's own stages, and the cloned
+policy's outcomes on 200 validation seeds. Demonstrations already in ``OUT/demos`` are reused.
 
 ``collisions``: who each DQN model collides with on validation seeds, by the other vehicle's arm and manoeuvre.
 """
@@ -67,48 +69,22 @@ def train(args: argparse.Namespace) -> None:
 
 
 def clone(args: argparse.Namespace) -> None:
-    from intersection_gym.config import IntersectionConfig
-    from intersection_gym.data.dataset import write_dataset
-    from intersection_gym.data.expert import collect, record_episode
-    from intersection_gym.evaluation import evaluate_decision_maker, make_decision_maker
-    from intersection_gym.observation import observation_space
-    from intersection_gym.reproduce.pipeline import stage_pretrain
+    from intersection_gym.evaluation import evaluate_decision_maker
+    from intersection_gym.reproduce.pipeline import stage_demos, stage_pretrain
     from intersection_gym.reproduce.preset import load_preset
     from sb3_gpt import ClonedPolicy, load_checkpoint
 
-    preset = load_preset("paper", [*args.overrides, f"pretrain.epochs={args.epochs}"])  # validated like --set
-    env_overrides = preset.env
-    out = Path(args.out)
-    demos = out / "demos"
-    if not demos.exists():
-        if args.demonstrator == "expert":
-            report = collect(args.episodes, demos, first_seed=0, config=env_overrides or None, progress=False)
-            print("expert outcomes", report.outcomes, "label fit: far fraction",
-                  round(report.label_fit["far_fraction"], 3))
-        else:
-            config = IntersectionConfig.from_dict(env_overrides)
-            policy = make_decision_maker(args.demonstrator, config)
-            env = gym.make(ENV_ID, config=config)
-
-            def act(obs: np.ndarray, first: bool) -> int:
-                return int(policy.predict(obs, episode_start=np.array([first]), deterministic=True)[0])
-
-            kept, seed, outcomes = [], -1, collections.Counter()
-            while len(kept) < args.episodes:
-                seed += 1
-                episode, summary = record_episode(env, seed, act)
-                outcomes[summary["outcome"]] += 1
-                if summary["outcome"] == "success":
-                    kept.append(episode)
-            env.close()
-            print(f"{args.demonstrator} outcomes", dict(outcomes))
-            write_dataset(demos, kept, source="sumo-expert", observation_space=observation_space(config),
-                          action_space=env.action_space, env_config=config.to_dict(), split_unit="seed",
-                          metadata={"demonstrator": args.demonstrator})
-    # the reproduction's own pretraining stage (GPT with vehicle attention, the preset's pretrain section)
+    # validated like --set; the reproduction's own stages: demonstrations, then cloning (and DAgger rounds if asked)
+    preset = load_preset("paper", [f"demos.demonstrator='{args.demonstrator}'", f"demos.episodes={args.episodes}",
+                                   f"pretrain.epochs={args.epochs}", *args.overrides])
+    out = Path(args.out).absolute()  # the checkpoint records the demonstrations' path for DQfD fine-tuning
+    out.mkdir(parents=True, exist_ok=True)
+    demos = stage_demos(preset, out, force=False, progress=False)
     checkpoint = stage_pretrain(preset, out, demos, vehicle_attention=True, force=True, progress=False)
     model, info = load_checkpoint(checkpoint)
     history = info["metadata"]["history"]
+    for r in info["metadata"].get("dagger_rounds", []):
+        print(f"DAgger round {r['round']}: the clone rolled out on TRS seeds {r['seeds']}: {r['outcomes']}")
     records = evaluate_decision_maker(ClonedPolicy(model), None,
                                       range(VALIDATION_SEEDS.start, VALIDATION_SEEDS.start + 200), progress=False)
     outcomes = collections.Counter((r["route"], r["outcome"]) for r in records)

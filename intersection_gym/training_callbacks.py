@@ -154,25 +154,28 @@ class ResumableCheckpoint(BaseCallback):
         return self.folder / self.MANIFEST
 
 
-def load_dqn(path: str | os.PathLike[str], **load_kwargs: Any) -> Any:
-    """``DQN.load`` without its spurious warning for models trained with ``n_steps > 1`` (SB3 says n_steps is
-    "ignored" because the saved replay-buffer class is ``NStepReplayBuffer``; the buffer it builds keeps n_steps).
+def load_dqn(path: str | os.PathLike[str], algorithm: type | None = None, **load_kwargs: Any) -> Any:
+    """``DQN.load`` (or ``algorithm.load``, e.g. :class:`sb3_gpt.DQfD`) without its spurious warning for models
+    trained with ``n_steps > 1`` (SB3 says n_steps is "ignored" because the saved replay-buffer class is
+    ``NStepReplayBuffer``; the buffer it builds keeps n_steps).
     The file is SB3's zip, which holds pickles: load only your own models."""
     from stable_baselines3 import DQN
 
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=r"`n_steps=\d+` is ignored")
-        return DQN.load(path, **load_kwargs)
+        return (algorithm or DQN).load(path, **load_kwargs)
 
 
-def load_resumable(folder: str | os.PathLike[str], env: Any, **load_kwargs: Any) -> tuple[Any, dict] | None:
-    """The DQN saved by :class:`ResumableCheckpoint` in ``folder`` with its replay buffer, attached to ``env``,
-    and the manifest (``num_timesteps``, callbacks' ``state``); ``None`` if there is no complete checkpoint."""
+def load_resumable(folder: str | os.PathLike[str], env: Any, algorithm: type | None = None,
+                   **load_kwargs: Any) -> tuple[Any, dict] | None:
+    """The DQN (an ``algorithm``, default SB3's ``DQN``) saved by :class:`ResumableCheckpoint` in ``folder`` with
+    its replay buffer, attached to ``env``, and the manifest (``num_timesteps``, callbacks' ``state``); ``None``
+    if there is no complete checkpoint."""
     folder = Path(folder)
     manifest_path = folder / ResumableCheckpoint.MANIFEST
     if not manifest_path.is_file():
         return None
     manifest = json.loads(manifest_path.read_text())
-    model = load_dqn(folder / manifest["model"], env=env, **load_kwargs)
+    model = load_dqn(folder / manifest["model"], algorithm, env=env, **load_kwargs)
     model.load_replay_buffer(folder / manifest["replay"])
     return model, manifest

@@ -2,13 +2,14 @@
 
 Works on any env with ``Box(N, F)`` or ``Box(K, N, F)`` float32 observations (column 0 presence, row 0 the
 controlled agent) and ``Discrete(A)`` actions. Importing this package registers ``"GPTQPolicy"`` as a DQN
-policy alias, so ``DQN("GPTQPolicy", env)`` works.
+policy alias, so ``DQN("GPTQPolicy", env)`` works (also for :class:`DQfD`, DQN with a demonstration margin loss).
 """
 
 from stable_baselines3 import DQN
 
 from sb3_gpt.checkpoint import CheckpointError, load_checkpoint, read_checkpoint_config, save_checkpoint
 from sb3_gpt.cloned_policy import ClonedPolicy
+from sb3_gpt.dqfd import DQfD
 from sb3_gpt.model import GPT, GPTBackbone, GPTConfig
 from sb3_gpt.onnx_export import check_onnx, export_onnx
 from sb3_gpt.policy import GPTFeaturesExtractor, GPTQPolicy, gpt_policy_kwargs
@@ -20,6 +21,7 @@ __all__ = [
     "GPT",
     "CheckpointError",
     "ClonedPolicy",
+    "DQfD",
     "GPTBackbone",
     "GPTConfig",
     "GPTFeaturesExtractor",

@@ -61,7 +61,7 @@ import numpy as np
 
 FORMAT_VERSION = 1
 METADATA_KEY = "intersection_gym"
-SOURCES = ("sumo-expert", "interaction", "ngsim")
+SOURCES = ("sumo-expert", "sumo-baseline", "interaction", "ngsim")
 SPLITS = ("train", "test")
 TRAIN_FRACTION = 0.7
 SPLIT_SEED = 0
@@ -144,7 +144,9 @@ def write_dataset(
 ) -> Path:
     """Write ``episodes`` as a dataset at ``path``, atomically (see the module docstring).
 
-    :param source: ``"sumo-expert"``, ``"interaction"`` or ``"ngsim"``.
+    :param source: ``"sumo-expert"`` (SUMO's driver), ``"sumo-baseline"`` (a baseline decision-maker in the env,
+        or a learner's episodes labelled by one, :mod:`~intersection_gym.data.dagger`), ``"interaction"`` or
+        ``"ngsim"``.
     :param metadata: how the data was made (expert, seeds, files, converter parameters, measured figures);
         JSON-serialisable. Stored with ``source``, ``env_config``, the split, the creation time (UTC) and the
         versions of the packages involved.

@@ -31,13 +31,16 @@ from typing import Any
 from tqdm.auto import tqdm
 
 from intersection_gym.atomic_files import replace_dir, write_json
-from intersection_gym.evaluation import method_config
+from intersection_gym.evaluation import make_decision_maker, method_config
 from intersection_gym.parallel_evaluation import DecisionMakerSpec, EvaluationJob, evaluate_jobs
 from intersection_gym.reproduce.preset import SPLITS, Preset, PresetError
 from intersection_gym.reproduce.training import history_length, run_name
 from intersection_gym.scenario_seeds import first_seeds
 
 CLONED = {"bc": "gpt", "bc_no_attention": "gpt_no_attention"}  # cloned-policy method -> checkpoint folder
+# DAgger rollouts use TRS seeds far above the demonstrations' (from 0); the GPT without vehicle attention gets its own
+DAGGER_FIRST_SEED = 100_000
+DAGGER_NO_ATTENTION_OFFSET = 50_000
 
 
 def reproduce(preset: Preset, out: Path | str, *, force: bool = False, progress: bool = True,
@@ -77,26 +80,50 @@ def reproduce(preset: Preset, out: Path | str, *, force: bool = False, progress:
 
 
 def stage_demos(preset: Preset, out: Path, force: bool, progress: bool) -> Path:
-    """Expert demonstrations on TRS seeds from 0 (successful episodes only)."""
-    from intersection_gym.data.expert import collect
-
+    """Demonstrations on TRS seeds from 0 (successful episodes only): SUMO's driver (``demos.demonstrator =
+    "expert"``) or a baseline acting through the agent's actions."""
     final = out / "demos"
     if final.exists() and not force:
         return final
     partial = out / ".demos.partial"
-    collect(preset.demos.episodes, partial, first_seed=0, config=preset.env_config(), overwrite=True,
-            progress=progress, command=f"intersection-gym reproduce --preset {preset.name}")
+    command = f"intersection-gym reproduce --preset {preset.name}"
+    name = preset.demos.demonstrator
+    if name == "expert":
+        from intersection_gym.data.expert import collect
+
+        collect(preset.demos.episodes, partial, first_seed=0, config=preset.env_config(), overwrite=True,
+                progress=progress, command=command)
+    else:
+        from intersection_gym.data.dagger import demonstrate
+
+        config = preset.env_config()
+        episodes, seeds = demonstrate(make_decision_maker(name, config), config, preset.demos.episodes,
+                                      progress=progress)
+        _write_labelled(partial, episodes, config, name, {"seeds": seeds, "command": command})
     return replace_dir(partial, final)
+
+
+def _write_labelled(path: Path, episodes: list, config: Any, demonstrator: str, metadata: dict) -> None:
+    """Episodes whose actions are ``demonstrator``'s labels, as a dataset (``source="sumo-baseline"``)."""
+    from intersection_gym.actions import action_space
+    from intersection_gym.data.dataset import write_dataset
+    from intersection_gym.observation import observation_space
+
+    write_dataset(path, episodes, source="sumo-baseline", observation_space=observation_space(config),
+                  action_space=action_space(config.action), env_config=config.to_dict(), split_unit="seed",
+                  overwrite=True, metadata={"algorithm": demonstrator, "demonstrator": demonstrator, **metadata})
 
 
 def stage_pretrain(preset: Preset, out: Path, demos: Path, vehicle_attention: bool, force: bool,
                    progress: bool) -> Path:
-    """Behaviour cloning of the GPT on the demonstrations' 7:3 split, saved as an sb3_gpt checkpoint."""
+    """Behaviour cloning of the GPT on the demonstrations' 7:3 split, then ``pretrain.dagger_rounds`` rounds of
+    DAgger (the clone's own episodes on fresh TRS seeds, labelled by the demonstrator), saved as an sb3_gpt
+    checkpoint. The DAgger episodes are kept next to it (``<checkpoint>_dagger/``): DQfD fine-tuning uses them."""
     import gymnasium as gym
 
     from intersection_gym import ENV_ID
     from intersection_gym.data.dataset import load_split
-    from sb3_gpt import GPTConfig, pretrain, save_checkpoint
+    from sb3_gpt import ClonedPolicy, GPTConfig, pretrain, save_checkpoint
 
     final = out / ("gpt" if vehicle_attention else "gpt_no_attention")
     if final.exists() and not force:
@@ -108,11 +135,35 @@ def stage_pretrain(preset: Preset, out: Path, demos: Path, vehicle_attention: bo
         config = GPTConfig(n_entities=n, n_features=f, n_actions=int(env.action_space.n),
                            context_length=cfg.context_length, d_model=cfg.d_model,
                            vehicle_attention=vehicle_attention)
+        validation = load_split(demos, "test")
+        histories: list[list[dict]] = []
+
+        def fit(episodes: list) -> Any:
+            model, history = pretrain(episodes, config, epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr,
+                                      val_episodes=validation, seed=0, progress=progress)
+            histories.append(history)
+            return ClonedPolicy(model)
+
         started = time.perf_counter()
-        model, history = pretrain(load_split(demos, "train"), config, epochs=cfg.epochs, batch_size=cfg.batch_size,
-                                  lr=cfg.lr, val_episodes=load_split(demos, "test"), seed=0, progress=progress)
-        save_checkpoint(model, final, env.observation_space, env.action_space, overwrite=True,
-                        metadata={"dataset": str(demos), "history": history,
+        metadata: dict[str, Any] = {"dataset": str(demos)}
+        if cfg.dagger_rounds:
+            from intersection_gym.data.dagger import dagger
+
+            demo_config = preset.env_config()
+            name = preset.demos.demonstrator
+            first_seed = DAGGER_FIRST_SEED + (0 if vehicle_attention else DAGGER_NO_ATTENTION_OFFSET)
+            learner, added, rounds = dagger(fit, make_decision_maker(name, demo_config), demo_config,
+                                            load_split(demos, "train"), cfg.dagger_rounds, cfg.dagger_episodes,
+                                            first_seed, progress=progress)
+            rollouts = out / f"{final.name}_dagger"
+            partial = out / f".{rollouts.name}.partial"
+            _write_labelled(partial, added, demo_config, name, {"dagger_rounds": rounds})
+            replace_dir(partial, rollouts)
+            metadata.update(dagger_rounds=rounds, dagger_dataset=str(rollouts))
+        else:
+            learner = fit(load_split(demos, "train"))
+        save_checkpoint(learner.model, final, env.observation_space, env.action_space, overwrite=True,
+                        metadata={**metadata, "history": histories[-1], "round_histories": histories,
                                   "pretrain_seconds": time.perf_counter() - started})
     finally:
         env.close()

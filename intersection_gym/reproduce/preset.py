@@ -28,6 +28,7 @@ from intersection_gym.config import ConfigError, IntersectionConfig
 
 TRAINED_VARIANTS = ("drl_gpt", "gpt_scratch", "mlp")
 BASELINES = ("rbs", "fls", "dijkstra", "expert")
+DEMONSTRATORS = ("expert", "rbs", "fls", "dijkstra")  # expert: SUMO's driver; the others act through the actions
 SPLITS = ("trs", "tes")
 
 
@@ -44,6 +45,7 @@ class RunSection:
 @dataclass(frozen=True)
 class DemosSection:
     episodes: int = 1000
+    demonstrator: str = "expert"
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,8 @@ class PretrainSection:
     epochs: int = 6
     lr: float = 1e-3
     batch_size: int = 256
+    dagger_rounds: int = 0
+    dagger_episodes: int = 300
 
 
 @dataclass(frozen=True)
@@ -63,6 +67,8 @@ class TrainSection:
     eval_every: int = 4_000
     eval_episodes: int = 50
     checkpoint_every: int = 4_000
+    margin_weight: float = 0.0
+    margin: float = 0.8
     common: dict = field(default_factory=dict)
     finetune: dict = field(default_factory=dict)
     scratch: dict = field(default_factory=dict)
@@ -93,7 +99,8 @@ SECTIONS: dict[str, type] = {
     "evaluate": EvaluateSection, "transfer": TransferSection, "report": ReportSection,
 }
 _MINIMUM = {"run.workers": 1, "demos.episodes": 2, "pretrain.context_length": 1, "pretrain.d_model": 8,
-            "pretrain.epochs": 1, "pretrain.batch_size": 1, "train.steps": 1, "train.n_envs": 1, "train.eval_every": 1,
+            "pretrain.epochs": 1, "pretrain.batch_size": 1, "pretrain.dagger_rounds": 0, "pretrain.dagger_episodes": 1,
+            "train.margin_weight": 0.0, "train.steps": 1, "train.n_envs": 1, "train.eval_every": 1,
             "train.eval_episodes": 1, "train.checkpoint_every": 1, "evaluate.episodes": 1, "transfer.episodes": 0,
             "report.clip_frames": 1}
 
@@ -230,6 +237,17 @@ def _check_choices(preset: Preset) -> None:
     within("evaluate.model", (preset.evaluate.model,), ("best", "last"))
     within("evaluate.baselines", preset.evaluate.baselines, BASELINES)
     within("evaluate.ablation_splits", preset.evaluate.ablation_splits, SPLITS)
+    within("demos.demonstrator", (preset.demos.demonstrator,), DEMONSTRATORS)
+    if preset.pretrain.dagger_rounds and preset.demos.demonstrator == "expert":
+        raise PresetError(f"pretrain.dagger_rounds = {preset.pretrain.dagger_rounds} needs a demonstrator that can "
+                          "label any state; SUMO's driver ('expert') labels only its own episodes: set "
+                          f"demos.demonstrator to one of {list(DEMONSTRATORS[1:])} or dagger_rounds = 0")
+    if preset.pretrain.dagger_rounds and preset.pretrain.context_length != 1:
+        raise PresetError(f"pretrain.dagger_rounds = {preset.pretrain.dagger_rounds} with pretrain.context_length = "
+                          f"{preset.pretrain.context_length}: DAgger rollouts record one (N, F) observation per step "
+                          "and run the clone on it, so they need context_length = 1")
+    if not preset.train.margin > 0:
+        raise PresetError(f"train.margin = {preset.train.margin!r} is out of range; expected > 0")
     within("transfer.methods", preset.transfer.methods, (*TRAINED_VARIANTS, *BASELINES, "bc"))
     if "drl_gpt" not in preset.train.variants:
         raise PresetError(f"train.variants = {list(preset.train.variants)!r} lacks 'drl_gpt', the method reproduced")

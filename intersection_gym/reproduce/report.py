@@ -225,6 +225,19 @@ def _markdown(preset: Preset, meta: Mapping[str, Any], tables: Mapping[str, Any]
     accuracy = {k: v.get("val_accuracy") for k, v in pretraining.items()}
     lines += [f"Behaviour-cloning validation action accuracy: with vehicle attention {_pct(accuracy['gpt'])}, "
               f"without {_pct(accuracy['gpt_no_attention'])}.", ""]
+    demonstrator = {"expert": "SUMO's driver (labels: its accelerations, discretised)"}.get(
+        preset.demos.demonstrator, f"`{preset.demos.demonstrator}` acting through the agent's actions")
+    lines += [f"Demonstrations: {preset.demos.episodes} successful episodes of {demonstrator} on TRS seeds."]
+    rounds = pretraining["gpt"].get("dagger_rounds") or []
+    if rounds:
+        outcomes = "; ".join(f"round {r['round']}: " + ", ".join(f"{k} {v}" for k, v in sorted(r["outcomes"].items()))
+                             for r in rounds)
+        lines += [f"DAgger (GPT with vehicle attention): {len(rounds)} rounds of {preset.pretrain.dagger_episodes} "
+                  f"episodes of the clone on fresh TRS seeds, labelled by the demonstrator ({outcomes})."]
+    if preset.train.margin_weight > 0:
+        lines += [f"DRL-GPT fine-tuning: DQfD (`sb3_gpt.DQfD`: Double DQN targets plus the large-margin loss on the "
+                  f"pretraining pairs, margin {preset.train.margin}, weight {preset.train.margin_weight})."]
+    lines += [""]
     if tables["transfer"]:
         lines += ["## Transfer: trained on the preset's env, evaluated elsewhere (TES seeds)", ""]
         for setting, methods in tables["transfer"].items():
@@ -262,6 +275,7 @@ def _checkpoint_summary(folder: Path) -> dict[str, Any]:
     info = read_checkpoint_config(folder)
     history = info["metadata"]["history"]
     return {"val_accuracy": history[-1].get("val_accuracy"), "epochs": len(history),
+            "dagger_rounds": info["metadata"].get("dagger_rounds"),
             "pretrain_seconds": info["metadata"].get("pretrain_seconds"),
             "vehicle_attention": info["gpt_config"].vehicle_attention}
 

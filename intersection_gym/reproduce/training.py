@@ -43,7 +43,7 @@ from intersection_gym.training_callbacks import (
     SeededEvalCallback,
     load_resumable,
 )
-from sb3_gpt import gpt_policy_kwargs, read_checkpoint_config
+from sb3_gpt import DQfD, gpt_policy_kwargs, read_checkpoint_config
 
 
 def run_name(variant: str, seed: int) -> str:
@@ -97,10 +97,11 @@ def train_run(preset: Preset, runs_dir: Path, checkpoint: Path, variant: str, se
         return time.perf_counter() - started
 
     try:
-        loaded = load_resumable(partial / "checkpoint", env, device="cpu")
+        algorithm = DQfD if uses_margin_loss(preset, variant) else DQN
+        loaded = load_resumable(partial / "checkpoint", env, algorithm=algorithm, device="cpu")
         if loaded is None:
-            model = DQN("MlpPolicy" if variant == "mlp" else "GPTQPolicy", env, seed=seed, verbose=0,
-                        device="cpu", **_dqn_kwargs(preset, variant, checkpoint))
+            model = algorithm("MlpPolicy" if variant == "mlp" else "GPTQPolicy", env, seed=seed, verbose=0,
+                              device="cpu", **_dqn_kwargs(preset, variant, checkpoint))
         else:
             model, manifest = loaded
             state = manifest["state"]
@@ -109,6 +110,8 @@ def train_run(preset: Preset, runs_dir: Path, checkpoint: Path, variant: str, se
             resumed_at = [*state["resumed_at"], model.num_timesteps]
             seconds_before = state["seconds"]
             model.set_random_seed(seed + model.num_timesteps)  # a fresh, reproducible draw after the resume
+        if algorithm is DQfD:  # demonstrations are not saved with the model: attach them (again, after a resume)
+            model.set_demonstrations(*demonstration_pairs(checkpoint, preset.pretrain.context_length))
         callbacks = [evaluations, outcomes, saver]
         if progress is not None:
             callbacks.append(_ProgressMessages(progress, name, train_cfg.n_envs))
@@ -147,6 +150,30 @@ def train_run(preset: Preset, runs_dir: Path, checkpoint: Path, variant: str, se
     return result
 
 
+def uses_margin_loss(preset: Preset, variant: str) -> bool:
+    """Whether a run fine-tunes with DQfD's margin loss: ``drl_gpt`` with ``train.margin_weight > 0``."""
+    return variant == "drl_gpt" and preset.train.margin_weight > 0
+
+
+def demonstration_pairs(checkpoint: Path, context_length: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``(observation, demonstrated action)`` pairs the GPT at ``checkpoint`` was cloned on: the training
+    split of its demonstrations plus its DAgger episodes (if any), as the env shows observations (``(N, F)`` at
+    ``K = 1``, else ``(K, N, F)`` padded at episode starts as in pretraining)."""
+    import torch
+
+    from intersection_gym.data.dataset import load_episodes, load_split
+    from sb3_gpt.pretrain import make_windows
+
+    metadata = read_checkpoint_config(checkpoint)["metadata"]
+    episodes = load_split(metadata["dataset"], "train")
+    if metadata.get("dagger_dataset"):
+        episodes += load_episodes(metadata["dagger_dataset"])
+    windows = make_windows(episodes, context_length)
+    obs, actions, _, _ = windows.batch(torch.arange(len(windows)))
+    obs = obs[:, 0] if context_length == 1 else obs
+    return obs.numpy(), actions[:, -1].numpy()
+
+
 def training_env(config: IntersectionConfig, n_envs: int = 1) -> Any:
     """The env DQN trains on: episodes drawn from TRS; with ``n_envs > 1``, that many simulator processes
     (SB3's ``SubprocVecEnv``, one libsumo simulation each; SB3 seeds them ``seed, seed + 1, ...``)."""
@@ -163,6 +190,8 @@ def _make_training_env(config: dict) -> gym.Env:
 def _dqn_kwargs(preset: Preset, variant: str, checkpoint: Path) -> dict:
     recipe = preset.train.finetune if variant == "drl_gpt" else preset.train.scratch
     kwargs = {**preset.train.common, **recipe}
+    if uses_margin_loss(preset, variant):
+        kwargs.update(margin=preset.train.margin, margin_weight=preset.train.margin_weight)
     policy_kwargs = dict(kwargs.pop("policy_kwargs", {}))
     if variant == "drl_gpt":
         policy_kwargs = gpt_policy_kwargs(checkpoint, **policy_kwargs)

@@ -114,13 +114,19 @@ def test_a_run_killed_mid_training_resumes_from_its_checkpoint(tmp_path):
 
 
 def test_training_on_two_simulator_processes(tmp_path):
+    from intersection_gym.data.dataset import load_episodes, load_split
     from intersection_gym.reproduce.pipeline import stage_demos, stage_pretrain
-    from intersection_gym.reproduce.training import train_run
+    from intersection_gym.reproduce.training import demonstration_pairs, train_run
 
     preset = load_preset("quick", [*TINY, "train.n_envs=2", "train.steps=400", "train.eval_every=200",
                                    "train.checkpoint_every=200"])
     demos = stage_demos(preset, tmp_path, False, False)
     checkpoint = stage_pretrain(preset, tmp_path, demos, True, False, False)
+    # DQfD's pairs: the demonstrations' training split and the DAgger episodes, every step once, labels kept
+    obs, labels = demonstration_pairs(checkpoint, context_length=1)
+    episodes = load_split(demos, "train") + load_episodes(tmp_path / "gpt_dagger")
+    assert obs.shape == (sum(len(e) for e in episodes), 8, 12)
+    assert labels.tolist() == [a for e in episodes for a in e.actions.tolist()]
     result = train_run(preset, tmp_path / "runs", checkpoint, "drl_gpt", seed=0)
     assert result["steps"] == 400 and result["eval_steps"] == [0, 200, 400]
     assert result["train_episodes"] >= 2

@@ -46,6 +46,10 @@ def test_a_copied_and_edited_file_is_a_preset(tmp_path):
     ("env.traffic.vehicles_per_hour=-5.0", r"\[env\]: .*vehicles_per_hour"),
     ("transfer.settings.bad={simulation={backend='carla'}}", "transfer.settings.bad"),
     ("train.steps", "not of the form section.key=value"),
+    ("demos.demonstrator='human'", r"demos.demonstrator = \['human'\]: \['human'\] not allowed"),
+    ("pretrain.dagger_rounds=-1", "pretrain.dagger_rounds = -1 is out of range; expected at least 0"),
+    ("train.margin=0.0", r"train.margin = 0.0 is out of range; expected > 0"),
+    ("train.margin_weight=-1.0", "train.margin_weight = -1.0 is out of range; expected at least 0.0"),
 ])
 def test_bad_values_name_the_key_and_what_is_allowed(override, message):
     with pytest.raises(PresetError, match=message):
@@ -67,3 +71,12 @@ def test_unknown_presets_and_broken_files(tmp_path):
     broken.write_text("[train\nsteps = 3")
     with pytest.raises(PresetError, match="not valid TOML"):
         load_preset(broken)
+
+
+def test_dagger_needs_a_demonstrator_that_labels_any_state_and_one_step_of_context():
+    with pytest.raises(PresetError, match=r"SUMO's driver \('expert'\) labels only its own episodes"):
+        load_preset("quick", ["demos.demonstrator='expert'", "pretrain.dagger_rounds=1"])
+    with pytest.raises(PresetError, match="need context_length = 1"):
+        load_preset("quick", ["demos.demonstrator='rbs'", "pretrain.dagger_rounds=1", "pretrain.context_length=4"])
+    preset = load_preset("quick", ["demos.demonstrator='fls'", "pretrain.dagger_rounds=2"])
+    assert (preset.demos.demonstrator, preset.pretrain.dagger_rounds) == ("fls", 2)

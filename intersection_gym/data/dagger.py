@@ -1,0 +1,129 @@
+"""Demonstrations from a decision-maker that can be asked at any state, and DAgger on them.
+
+A baseline (RBS, FLS, Dijkstra; :func:`~intersection_gym.evaluation.make_decision_maker`) decides from the
+observation, through the agent's own actions, so unlike SUMO's driver (:mod:`.expert`) it can label *any* state,
+also those a learner reaches and the demonstrator never would. That is what DAgger (Ross, Gordon and Bagnell,
+AISTATS 2011) needs: behaviour cloning drifts away from the demonstrator's states and its errors compound (a clone
+of RBS trained on RBS's own episodes times out where RBS would pull away); DAgger rolls the clone out, labels
+every state it visits with the demonstrator's action, adds those steps to the data and trains again.
+
+- :func:`labelled_episode`: one episode in which ``learner`` acts (the demonstrator itself if ``None``) and every
+  step is labelled with the demonstrator's action at that observation.
+- :func:`demonstrate`: episodes of the demonstrator acting, successful ones only, on successive TRS seeds.
+- :func:`dagger`: the rounds, with the training function supplied by the caller (e.g. :func:`sb3_gpt.pretrain`).
+
+The demonstrator's per-episode memory (e.g. RBS's "stopped at the all-way stop" flag) follows the observations of
+the episode being played, so it labels the learner's states as it would decide had it driven there itself.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from tqdm.auto import tqdm
+
+from intersection_gym import ENV_ID
+from intersection_gym.config import IntersectionConfig
+from intersection_gym.data.dataset import Episode
+from intersection_gym.data.expert import record_episode
+from intersection_gym.scenario_seeds import TRAIN_SEEDS
+
+Policy = Any  # anything with SB3's predict(observation, state, episode_start, deterministic)
+
+
+def labelled_episode(env: gym.Env, seed: int, demonstrator: Policy, learner: Policy | None = None
+                     ) -> tuple[Episode, dict[str, Any]]:
+    """One episode from ``env.reset(seed=seed)``: ``learner`` acts (``demonstrator`` if ``None``); the stored
+    action of every step is the demonstrator's at that observation.
+
+    :return: the episode (dataset format, see :func:`~intersection_gym.data.expert.record_episode`) and the env's
+        episode summary
+    """
+    labels: list[int] = []
+
+    def act(observation: np.ndarray, first: bool) -> int:
+        start = np.array([first])
+        label = int(np.asarray(demonstrator.predict(observation, episode_start=start, deterministic=True)[0]))
+        labels.append(label)
+        if learner is None:
+            return label
+        return int(np.asarray(learner.predict(observation, episode_start=start, deterministic=True)[0]))
+
+    return record_episode(env, seed, act, label=lambda action, info: labels[-1])
+
+
+def demonstrate(demonstrator: Policy, config: IntersectionConfig, episodes: int, first_seed: int = 0,
+                max_seeds: int | None = None, progress: bool = True) -> tuple[list[Episode], dict[str, Any]]:
+    """``episodes`` successful episodes of ``demonstrator`` driving, on successive TRS seeds from ``first_seed``.
+
+    :param max_seeds: give up after this many seeds (default ``2 * episodes + 100``)
+    :return: the episodes and ``{"outcomes": counts over every seed tried, "first_seed", "last_seed"}``
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes = {episodes!r}; expected >= 1")
+    max_seeds = 2 * episodes + 100 if max_seeds is None else max_seeds
+    kept: list[Episode] = []
+    outcomes: Counter[str] = Counter()
+    seed = first_seed - 1
+    env = gym.make(ENV_ID, config=config)
+    try:
+        with tqdm(total=episodes, disable=not progress, desc="demonstrations", unit="episode") as bar:
+            while len(kept) < episodes:
+                seed += 1
+                if seed - first_seed >= max_seeds:
+                    raise RuntimeError(f"only {len(kept)} of {episodes} successful episodes after {max_seeds} seeds "
+                                       f"(outcomes {dict(outcomes)})")
+                _check_training_seed(seed)
+                episode, summary = labelled_episode(env, seed, demonstrator)
+                outcomes[summary["outcome"]] += 1
+                if summary["outcome"] == "success":
+                    kept.append(episode)
+                    bar.update()
+    finally:
+        env.close()
+    return kept, {"outcomes": dict(outcomes), "first_seed": first_seed, "last_seed": seed}
+
+
+def dagger(fit: Callable[[Sequence[Episode]], Policy], demonstrator: Policy, config: IntersectionConfig,
+           episodes: Sequence[Episode], rounds: int, episodes_per_round: int, first_seed: int,
+           progress: bool = True) -> tuple[Policy, list[Episode], list[dict[str, Any]]]:
+    """DAgger: fit on ``episodes``, then ``rounds`` times roll the fitted learner out on fresh TRS seeds, label its
+    states with ``demonstrator``, and fit again on everything so far.
+
+    :param fit: trains a learner from scratch on a list of episodes and returns it (with SB3's ``predict``)
+    :param episodes: the demonstrator's own episodes (round 0's data)
+    :param first_seed: the first rollout seed; round ``r`` uses ``first_seed + r * episodes_per_round`` onwards
+        (keep it clear of the seeds ``episodes`` came from)
+    :return: the last learner, the rollout episodes added over all rounds (not ``episodes``), and per round the
+        rollout seeds and outcomes of the learner that was rolled out
+    """
+    if rounds < 0 or episodes_per_round < 1:
+        raise ValueError(f"rounds = {rounds!r}, episodes_per_round = {episodes_per_round!r}; expected >= 0 and >= 1")
+    learner = fit(list(episodes))
+    added: list[Episode] = []
+    history: list[dict[str, Any]] = []
+    env = gym.make(ENV_ID, config=config)
+    try:
+        for r in range(rounds):
+            seeds = range(first_seed + r * episodes_per_round, first_seed + (r + 1) * episodes_per_round)
+            outcomes: Counter[str] = Counter()
+            for seed in tqdm(seeds, desc=f"DAgger round {r + 1}/{rounds}", disable=not progress, unit="episode"):
+                _check_training_seed(seed)
+                episode, summary = labelled_episode(env, seed, demonstrator, learner)
+                outcomes[summary["outcome"]] += 1
+                added.append(episode)
+            history.append({"round": r + 1, "seeds": [seeds.start, seeds.stop - 1], "outcomes": dict(outcomes)})
+            learner = fit([*episodes, *added])
+    finally:
+        env.close()
+    return learner, added, history
+
+
+def _check_training_seed(seed: int) -> None:
+    if seed not in TRAIN_SEEDS:
+        raise ValueError(f"seed {seed} is not a training (TRS) seed {TRAIN_SEEDS.start}..{TRAIN_SEEDS.stop - 1}; "
+                         "demonstrations and DAgger rollouts use TRS seeds only")

@@ -1,0 +1,126 @@
+"""``DQfD``: SB3's DQN plus the large-margin demonstration loss of Deep Q-learning from Demonstrations.
+
+Fine-tuning a behaviour-cloned Q-network with plain DQN overwrites the prior within a few thousand steps: the
+pretrained head's logits are not action values, and the first TD updates reorder the actions everywhere (measured
+in ``docs/results.md``). DQfD (Hester et al., AAAI 2018) keeps the demonstrator's ranking where it has data while
+TD learning improves the values: every gradient step adds, on a batch of demonstrated ``(observation, action)``
+pairs, the supervised loss
+
+    J_E = mean over the batch of [ max_a (Q(s, a) + margin * [a != a_E]) - Q(s, a_E) ]
+
+which is zero once the demonstrated action ``a_E`` beats every other action by ``margin``. The total loss is SB3's
+Huber TD loss on the replay batch plus ``margin_weight * J_E``. As in DQfD the TD target is Double DQN's
+(``double_q``: the online network picks the next action, the target network values it), which curbs the
+overestimation that plain max targets feed into the greedy policy. Unlike the full DQfD this keeps SB3's uniform
+replay (no prioritised replay, no dueling head, no demonstration-only pre-phase) and puts no TD loss on the
+demonstrations: their pairs need not be transitions the agent took (e.g. a demonstrator's labels of the states
+the agent visited, as DAgger collects them).
+
+The demonstrations are not saved with the model (a large array, and the data is the caller's): a loaded
+``DQfD`` trains without the margin loss until :meth:`DQfD.set_demonstrations` is called again.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3 import DQN
+from torch.nn import functional as F
+
+
+class DQfD(DQN):
+    """DQN with DQfD's large-margin loss on demonstrations. See the module docstring.
+
+    :param demonstrations: ``(observations, actions)``: observations shaped ``(M, *observation_space.shape)``,
+        integer actions ``(M,)`` in the action space; ``None`` trains as plain DQN until
+        :meth:`set_demonstrations`
+    :param margin: the margin ``l`` by which the demonstrated action must beat the others (DQfD: 0.8)
+    :param margin_weight: ``lambda``, the weight of the margin loss against the TD loss (DQfD: 1.0)
+    :param demo_batch_size: demonstrated pairs per gradient step (default: the replay ``batch_size``)
+    :param double_q: Double DQN's TD target (DQfD's); ``False`` keeps SB3's ``max`` over the target network
+    :param kwargs: everything else, as :class:`stable_baselines3.DQN` takes it
+    """
+
+    def __init__(self, policy: Any, env: Any, demonstrations: tuple[np.ndarray, np.ndarray] | None = None,
+                 margin: float = 0.8, margin_weight: float = 1.0, demo_batch_size: int | None = None,
+                 double_q: bool = True, **kwargs: Any) -> None:
+        if not margin > 0:
+            raise ValueError(f"margin must be > 0, got {margin}")
+        if margin_weight < 0:
+            raise ValueError(f"margin_weight must be >= 0, got {margin_weight}")
+        if demo_batch_size is not None and demo_batch_size < 1:
+            raise ValueError(f"demo_batch_size must be >= 1, got {demo_batch_size}")
+        self.margin, self.margin_weight, self.demo_batch_size = float(margin), float(margin_weight), demo_batch_size
+        self.double_q = bool(double_q)
+        self._demo_obs: th.Tensor | None = None
+        self._demo_actions: th.Tensor | None = None
+        super().__init__(policy, env, **kwargs)
+        if demonstrations is not None:
+            self.set_demonstrations(*demonstrations)
+
+    def set_demonstrations(self, observations: np.ndarray, actions: np.ndarray) -> None:
+        """Use these ``(observation, action)`` pairs for the margin loss (replacing any earlier ones)."""
+        obs = np.asarray(observations, dtype=np.float32)
+        acts = np.asarray(actions)
+        shape, n_actions = self.observation_space.shape, int(self.action_space.n)
+        if obs.ndim != len(shape) + 1 or obs.shape[1:] != shape:
+            raise ValueError(f"demonstration observations of shape {obs.shape}; expected (M, *{shape})")
+        if acts.shape != (len(obs),) or not np.issubdtype(acts.dtype, np.integer):
+            raise ValueError(f"demonstration actions must be ({len(obs)},) integers, got {acts.dtype} {acts.shape}")
+        if len(obs) == 0:
+            raise ValueError("no demonstrations: pass at least one (observation, action) pair")
+        if acts.min() < 0 or acts.max() >= n_actions:
+            raise ValueError(f"demonstration actions in [{acts.min()}, {acts.max()}]; expected 0..{n_actions - 1}")
+        self._demo_obs = th.as_tensor(obs, device=self.device)
+        self._demo_actions = th.as_tensor(acts, dtype=th.long, device=self.device)
+
+    def margin_loss(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """``J_E`` of the module docstring on one batch (``actions``: ``(B,)`` long)."""
+        q = self.q_net(observations)
+        margins = th.full_like(q, self.margin)
+        margins.scatter_(1, actions[:, None], 0.0)
+        return ((q + margins).max(dim=1).values - q.gather(1, actions[:, None]).squeeze(1)).mean()
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        """SB3's ``DQN.train`` (Huber loss, clipping, logging) with the Double DQN target and the margin loss."""
+        use_demos = self._demo_obs is not None and self.margin_weight > 0.0
+        if not use_demos and not self.double_q:
+            return super().train(gradient_steps, batch_size)
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        demo_batch = self.demo_batch_size or batch_size
+        td_losses, margin_losses = [], []
+        for _ in range(gradient_steps):
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+            with th.no_grad():
+                next_q_target = self.q_net_target(replay_data.next_observations)
+                if self.double_q:
+                    next_actions = self.q_net(replay_data.next_observations).argmax(dim=1, keepdim=True)
+                    next_q_values = next_q_target.gather(1, next_actions)
+                else:
+                    next_q_values = next_q_target.max(dim=1, keepdim=True).values
+                target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
+            current_q_values = th.gather(self.q_net(replay_data.observations), dim=1, index=replay_data.actions.long())
+            loss = td_loss = F.smooth_l1_loss(current_q_values, target_q_values)
+            td_losses.append(td_loss.item())
+            if use_demos:
+                # numpy's generator, seeded by SB3's set_random_seed, keeps runs reproducible
+                picks = th.as_tensor(np.random.randint(0, len(self._demo_actions), demo_batch), device=self.device)
+                demo_loss = self.margin_loss(self._demo_obs[picks], self._demo_actions[picks])
+                loss = td_loss + self.margin_weight * demo_loss
+                margin_losses.append(demo_loss.item())
+            self.policy.optimizer.zero_grad()
+            loss.backward()
+            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            self.policy.optimizer.step()
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/loss", np.mean(td_losses))
+        if margin_losses:
+            self.logger.record("train/margin_loss", np.mean(margin_losses))
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_demo_obs", "_demo_actions"]

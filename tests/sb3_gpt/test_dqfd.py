@@ -1,0 +1,96 @@
+"""sb3_gpt.dqfd: DQN with DQfD's large-margin demonstration loss."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from stable_baselines3 import DQN
+
+from sb3_gpt import DQfD
+
+from .conftest import _random_observations, expert_action
+
+SMALL_DQN: dict[str, Any] = {"buffer_size": 1_000, "learning_starts": 50, "batch_size": 16, "train_freq": 4}
+
+
+def _demonstrations(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    obs = _random_observations(np.random.default_rng(seed), n)
+    return obs, np.array([expert_action(o) for o in obs])
+
+
+def test_margin_loss_matches_a_hand_computed_value(make_env) -> None:
+    model = DQfD("MlpPolicy", make_env(None), margin=0.8, **SMALL_DQN)
+    q = torch.tensor([[1.0, 0.5, 0.0],    # demonstrated 0, best by 0.5 < margin: max(1.0, 1.3, 0.8) - 1.0 = 0.3
+                      [2.0, 0.0, 0.1],    # demonstrated 0, best by 1.9 >= margin: 0
+                      [1.0, 0.0, 0.2]])   # demonstrated 2: max(1.8, 0.8, 0.2) - 0.2 = 1.6
+    model.q_net.forward = lambda obs: q  # the loss only needs Q(s, .)
+    loss = model.margin_loss(torch.zeros(3, 4, 5), torch.tensor([0, 0, 2]))
+    assert loss.item() == pytest.approx((0.3 + 0.0 + 1.6) / 3)
+
+
+def test_the_margin_loss_teaches_the_demonstrated_actions(make_env) -> None:
+    """With a reward that says nothing about the demonstrator (always 0), only the margin loss can make the greedy
+    policy agree with it on held-out states; plain DQN with the same seed stays near chance."""
+
+    class ZeroReward(type(make_env(None))):
+        def step(self, action):
+            obs, _, terminated, truncated, info = super().step(action)
+            return obs, 0.0, terminated, truncated, info
+
+    demos = _demonstrations(2000, seed=1)
+    held_out, labels = _demonstrations(500, seed=2)
+    kwargs = {**SMALL_DQN, "batch_size": 64, "learning_rate": 1e-3, "seed": 0, "policy_kwargs": {"net_arch": [64]}}
+    agreement = {}
+    for name, model in {"dqfd": DQfD("MlpPolicy", ZeroReward(), demonstrations=demos, margin_weight=1.0, **kwargs),
+                        "dqn": DQN("MlpPolicy", ZeroReward(), **kwargs)}.items():
+        model.learn(3000)
+        actions, _ = model.predict(held_out, deterministic=True)
+        agreement[name] = float(np.mean(actions == labels))
+    assert agreement["dqfd"] >= 0.8, agreement
+    assert agreement["dqn"] < 0.6, agreement
+
+
+def test_without_demonstrations_or_double_q_it_trains_exactly_as_dqn(make_env) -> None:
+    runs = []
+    for cls, kwargs in ((DQN, {}), (DQfD, {"double_q": False})):
+        model = cls("MlpPolicy", make_env(None), seed=3, **kwargs, **SMALL_DQN)
+        model.learn(300)
+        runs.append(model.q_net.state_dict())
+    assert all(torch.equal(runs[0][k], runs[1][k]) for k in runs[0])
+
+
+def test_demonstrations_are_not_saved_and_the_settings_are(make_env, tmp_path) -> None:
+    model = DQfD("MlpPolicy", make_env(None), demonstrations=_demonstrations(50, 0), margin=0.5, margin_weight=2.0,
+                 **SMALL_DQN)
+    model.save(tmp_path / "model.zip")
+    loaded = DQfD.load(tmp_path / "model.zip", env=make_env(None))
+    assert (loaded.margin, loaded.margin_weight) == (0.5, 2.0)
+    assert loaded._demo_obs is None  # trains as DQN until set_demonstrations
+    loaded.set_demonstrations(*_demonstrations(10, 1))
+    assert loaded._demo_actions.shape == (10,)
+
+
+@pytest.mark.parametrize(("obs_shape", "actions", "message"), [
+    ((10, 3, 5), np.zeros(10, np.int64), r"shape \(10, 3, 5\); expected \(M, \*\(4, 5\)\)"),
+    ((10, 4, 5), np.zeros(9, np.int64), r"must be \(10,\) integers"),
+    ((10, 4, 5), np.zeros(10), r"must be \(10,\) integers"),
+    ((10, 4, 5), np.full(10, 3), r"in \[3, 3\]; expected 0..2"),
+    ((0, 4, 5), np.zeros(0, np.int64), "no demonstrations"),
+])
+def test_bad_demonstrations_are_refused_with_what_was_expected(make_env, obs_shape, actions, message) -> None:
+    model = DQfD("MlpPolicy", make_env(None), **SMALL_DQN)
+    with pytest.raises(ValueError, match=message):
+        model.set_demonstrations(np.zeros(obs_shape, np.float32), actions)
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"margin": 0.0}, "margin must be > 0, got 0.0"),
+    ({"margin_weight": -1.0}, "margin_weight must be >= 0, got -1.0"),
+    ({"demo_batch_size": 0}, "demo_batch_size must be >= 1, got 0"),
+])
+def test_bad_settings_are_refused(make_env, kwargs, message) -> None:
+    with pytest.raises(ValueError, match=message):
+        DQfD("MlpPolicy", make_env(None), **kwargs, **SMALL_DQN)
