@@ -90,11 +90,14 @@ def demonstrate(demonstrator: Policy, config: IntersectionConfig, episodes: int,
 
 def dagger(fit: Callable[[Sequence[Episode]], Policy], demonstrator: Policy, config: IntersectionConfig,
            episodes: Sequence[Episode], rounds: int, episodes_per_round: int, first_seed: int,
+           final_fit: Callable[[Sequence[Episode]], Policy] | None = None,
            progress: bool = True) -> tuple[Policy, list[Episode], list[dict[str, Any]]]:
     """DAgger: fit on ``episodes``, then ``rounds`` times roll the fitted learner out on fresh TRS seeds, label its
     states with ``demonstrator``, and fit again on everything so far.
 
     :param fit: trains a learner from scratch on a list of episodes and returns it (with SB3's ``predict``)
+    :param final_fit: trains the returned learner on all the data after the last round (default ``fit``); the
+        learners before it only drive the rollouts, so they may be trained more cheaply
     :param episodes: the demonstrator's own episodes (round 0's data)
     :param first_seed: the first rollout seed; round ``r`` uses ``first_seed + r * episodes_per_round`` onwards
         (keep it clear of the seeds ``episodes`` came from)
@@ -117,7 +120,8 @@ def dagger(fit: Callable[[Sequence[Episode]], Policy], demonstrator: Policy, con
                 outcomes[summary["outcome"]] += 1
                 added.append(episode)
             history.append({"round": r + 1, "seeds": [seeds.start, seeds.stop - 1], "outcomes": dict(outcomes)})
-            learner = fit([*episodes, *added])
+            last = r == rounds - 1
+            learner = (final_fit or fit)([*episodes, *added]) if last else fit([*episodes, *added])
     finally:
         env.close()
     return learner, added, history

@@ -19,6 +19,7 @@ output folder was made with; running a different preset into it is refused (use 
 
 from __future__ import annotations
 
+import functools
 import json
 import multiprocessing
 import queue as queue_module
@@ -138,8 +139,8 @@ def stage_pretrain(preset: Preset, out: Path, demos: Path, vehicle_attention: bo
         validation = load_split(demos, "test")
         histories: list[list[dict]] = []
 
-        def fit(episodes: list) -> Any:
-            model, history = pretrain(episodes, config, epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr,
+        def fit(episodes: list, epochs: int = cfg.epochs) -> Any:
+            model, history = pretrain(episodes, config, epochs=epochs, batch_size=cfg.batch_size, lr=cfg.lr,
                                       val_episodes=validation, seed=0, progress=progress)
             histories.append(history)
             return ClonedPolicy(model)
@@ -152,9 +153,11 @@ def stage_pretrain(preset: Preset, out: Path, demos: Path, vehicle_attention: bo
             demo_config = preset.env_config()
             name = preset.demos.demonstrator
             first_seed = DAGGER_FIRST_SEED + (0 if vehicle_attention else DAGGER_NO_ATTENTION_OFFSET)
-            learner, added, rounds = dagger(fit, make_decision_maker(name, demo_config), demo_config,
+            # the clones before the last only drive rollouts: pretrain.dagger_epochs (if set) trains them for less
+            round_fit = functools.partial(fit, epochs=cfg.dagger_epochs or cfg.epochs)
+            learner, added, rounds = dagger(round_fit, make_decision_maker(name, demo_config), demo_config,
                                             load_split(demos, "train"), cfg.dagger_rounds, cfg.dagger_episodes,
-                                            first_seed, progress=progress)
+                                            first_seed, final_fit=fit, progress=progress)
             rollouts = out / f"{final.name}_dagger"
             partial = out / f".{rollouts.name}.partial"
             _write_labelled(partial, added, demo_config, name, {"dagger_rounds": rounds})

@@ -57,6 +57,7 @@ class PretrainSection:
     batch_size: int = 256
     dagger_rounds: int = 0
     dagger_episodes: int = 300
+    dagger_epochs: int = 0
 
 
 @dataclass(frozen=True)
@@ -100,6 +101,7 @@ SECTIONS: dict[str, type] = {
 }
 _MINIMUM = {"run.workers": 1, "demos.episodes": 2, "pretrain.context_length": 1, "pretrain.d_model": 8,
             "pretrain.epochs": 1, "pretrain.batch_size": 1, "pretrain.dagger_rounds": 0, "pretrain.dagger_episodes": 1,
+            "pretrain.dagger_epochs": 0,
             "train.margin_weight": 0.0, "train.steps": 1, "train.n_envs": 1, "train.eval_every": 1,
             "train.eval_episodes": 1, "train.checkpoint_every": 1, "evaluate.episodes": 1, "transfer.episodes": 0,
             "report.clip_frames": 1}

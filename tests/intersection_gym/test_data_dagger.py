@@ -63,10 +63,17 @@ def test_dagger_fits_on_the_growing_aggregate_and_rolls_out_each_new_learner():
         fitted_on.append([e.seed for e in episodes])
         return Constant(ACCELERATE if len(fitted_on) % 2 else 0)  # round 1 accelerates, round 2 brakes
 
+    finals: list[int] = []
+
+    def final_fit(episodes):
+        finals.append(len(episodes))
+        return fit(episodes)
+
     learner, added, history = dagger(fit, rbs, CONFIG, demos, rounds=2, episodes_per_round=2, first_seed=500,
-                                     progress=False)
+                                     final_fit=final_fit, progress=False)
     demo_seeds = [e.seed for e in demos]
     assert fitted_on == [demo_seeds, demo_seeds + [500, 501], demo_seeds + [500, 501, 502, 503]]
+    assert finals == [6]  # only the last fit, on everything
     assert [e.seed for e in added] == [500, 501, 502, 503]
     assert [h["seeds"] for h in history] == [[500, 501], [502, 503]]
     assert learner.action == ACCELERATE  # the learner of the last fit
