@@ -120,56 +120,51 @@ def stage_pretrain(preset: Preset, out: Path, demos: Path, vehicle_attention: bo
     """Behaviour cloning of the GPT on the demonstrations' 7:3 split, then ``pretrain.dagger_rounds`` rounds of
     DAgger (the clone's own episodes on fresh TRS seeds, labelled by the demonstrator), saved as an sb3_gpt
     checkpoint. The DAgger episodes are kept next to it (``<checkpoint>_dagger/``): DQfD fine-tuning uses them."""
-    import gymnasium as gym
-
-    from intersection_gym import ENV_ID
+    from intersection_gym.actions import action_space
     from intersection_gym.data.dataset import load_split
+    from intersection_gym.observation import observation_space
     from sb3_gpt import ClonedPolicy, GPTConfig, pretrain, save_checkpoint
 
     final = out / ("gpt" if vehicle_attention else "gpt_no_attention")
     if final.exists() and not force:
         return final
     cfg = preset.pretrain
-    env = gym.make(ENV_ID, config=preset.env_config(observation={"history_length": cfg.context_length}))
-    try:
-        n, f = env.observation_space.shape[-2:]
-        config = GPTConfig(n_entities=n, n_features=f, n_actions=int(env.action_space.n),
-                           context_length=cfg.context_length, d_model=cfg.d_model,
-                           vehicle_attention=vehicle_attention)
-        validation = load_split(demos, "test")
-        histories: list[list[dict]] = []
+    model_config = preset.env_config(observation={"history_length": cfg.context_length})
+    obs_space, act_space = observation_space(model_config), action_space(model_config.action)
+    config = GPTConfig(n_entities=obs_space.shape[-2], n_features=obs_space.shape[-1], n_actions=int(act_space.n),
+                       context_length=cfg.context_length, d_model=cfg.d_model, vehicle_attention=vehicle_attention)
+    validation = load_split(demos, "test")
+    histories: list[list[dict]] = []
 
-        def fit(episodes: list, epochs: int = cfg.epochs) -> Any:
-            model, history = pretrain(episodes, config, epochs=epochs, batch_size=cfg.batch_size, lr=cfg.lr,
-                                      val_episodes=validation, seed=0, progress=progress)
-            histories.append(history)
-            return ClonedPolicy(model)
+    def fit(episodes: list, epochs: int = cfg.epochs) -> Any:
+        model, history = pretrain(episodes, config, epochs=epochs, batch_size=cfg.batch_size, lr=cfg.lr,
+                                  val_episodes=validation, seed=0, progress=progress)
+        histories.append(history)
+        return ClonedPolicy(model)
 
-        started = time.perf_counter()
-        metadata: dict[str, Any] = {"dataset": str(demos)}
-        if cfg.dagger_rounds:
-            from intersection_gym.data.dagger import dagger
+    started = time.perf_counter()
+    metadata: dict[str, Any] = {"dataset": str(demos)}
+    if cfg.dagger_rounds:
+        from intersection_gym.data.dagger import dagger
 
-            demo_config = preset.env_config()
-            name = preset.demos.demonstrator
-            first_seed = DAGGER_FIRST_SEED + (0 if vehicle_attention else DAGGER_NO_ATTENTION_OFFSET)
-            # the clones before the last only drive rollouts: pretrain.dagger_epochs (if set) trains them for less
-            round_fit = functools.partial(fit, epochs=cfg.dagger_epochs or cfg.epochs)
-            learner, added, rounds = dagger(round_fit, make_decision_maker(name, demo_config), demo_config,
-                                            load_split(demos, "train"), cfg.dagger_rounds, cfg.dagger_episodes,
-                                            first_seed, final_fit=fit, progress=progress)
-            rollouts = out / f"{final.name}_dagger"
-            partial = out / f".{rollouts.name}.partial"
-            _write_labelled(partial, added, demo_config, name, {"dagger_rounds": rounds})
-            replace_dir(partial, rollouts)
-            metadata.update(dagger_rounds=rounds, dagger_dataset=str(rollouts))
-        else:
-            learner = fit(load_split(demos, "train"))
-        save_checkpoint(learner.model, final, env.observation_space, env.action_space, overwrite=True,
-                        metadata={**metadata, "history": histories[-1], "round_histories": histories,
-                                  "pretrain_seconds": time.perf_counter() - started})
-    finally:
-        env.close()
+        demo_config = preset.env_config()
+        name = preset.demos.demonstrator
+        first_seed = DAGGER_FIRST_SEED + (0 if vehicle_attention else DAGGER_NO_ATTENTION_OFFSET)
+        # the clones before the last only drive rollouts: pretrain.dagger_epochs (if set) trains them for less
+        round_fit = functools.partial(fit, epochs=cfg.dagger_epochs or cfg.epochs)
+        learner, added, rounds = dagger(round_fit, make_decision_maker(name, demo_config), demo_config,
+                                        load_split(demos, "train"), cfg.dagger_rounds, cfg.dagger_episodes,
+                                        first_seed, final_fit=fit, progress=progress)
+        rollouts = out / f"{final.name}_dagger"
+        partial = out / f".{rollouts.name}.partial"
+        _write_labelled(partial, added, demo_config, name, {"dagger_rounds": rounds})
+        replace_dir(partial, rollouts)
+        metadata.update(dagger_rounds=rounds, dagger_dataset=str(rollouts))
+    else:
+        learner = fit(load_split(demos, "train"))
+    save_checkpoint(learner.model, final, obs_space, act_space, overwrite=True,
+                    metadata={**metadata, "history": histories[-1], "round_histories": histories,
+                              "pretrain_seconds": time.perf_counter() - started})
     return final
 
 
