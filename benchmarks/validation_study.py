@@ -3,6 +3,7 @@
     python benchmarks/validation_study.py train NAME VARIANT SEED [--demos-in-replay DIR] [section.key=value ...]
     python benchmarks/validation_study.py clone DEMONSTRATOR OUT [--episodes 1000] [--epochs 6] [section.key=value ...]
     python benchmarks/validation_study.py train NAME drl_gpt SEED --gpt OUT/gpt train.margin_weight=1.0 ...
+    python benchmarks/validation_study.py prior GPT_CHECKPOINT [--episodes 200]
     python benchmarks/validation_study.py collisions MODEL.zip [MODEL.zip ...] [--episodes 300]
 
 ``train``: one DQN run of the ``paper`` preset with overrides (as ``intersection-gym reproduce --set`` takes them),
@@ -14,6 +15,8 @@ adds every transition of a demonstration dataset to the replay buffer. ``--gpt``
 (SUMO's driver; ``env.*`` overrides go to its env, e.g. ``env.ego.max_decel=3.0``) on TRS seeds, behaviour cloning
 of the GPT (plus DAgger with ``pretrain.dagger_rounds=N``) by the reproduction's own stages, and the cloned
 policy's outcomes on 200 validation seeds. Demonstrations already in ``OUT/demos`` are reused.
+
+``prior``: a pretrained GPT's greedy policy (no DQN) on validation seeds.
 
 ``collisions``: who each DQN model collides with on validation seeds, by the other vehicle's arm and manoeuvre.
 """
@@ -93,6 +96,19 @@ def clone(args: argparse.Namespace) -> None:
           f"validation success {success:.3f}; by route {sorted(outcomes.items())}")
 
 
+def prior(args: argparse.Namespace) -> None:
+    from intersection_gym.evaluation import evaluate_decision_maker
+    from sb3_gpt import ClonedPolicy, load_checkpoint
+
+    model, info = load_checkpoint(args.checkpoint)
+    records = evaluate_decision_maker(ClonedPolicy(model), None,
+                                      range(VALIDATION_SEEDS.start, VALIDATION_SEEDS.start + args.episodes),
+                                      progress=False)
+    outcomes = collections.Counter(r["outcome"] for r in records)
+    print(f"{args.checkpoint}: {args.episodes} validation episodes: {dict(outcomes)}; DAgger rounds (the clone "
+          f"rolled out on TRS): {[r['outcomes'] for r in info['metadata'].get('dagger_rounds', [])]}")
+
+
 def collisions(args: argparse.Namespace) -> None:
     import sb3_gpt  # noqa: F401  (registers GPTQPolicy)
     from intersection_gym.training_callbacks import load_dqn
@@ -141,11 +157,14 @@ def main() -> None:
     p.add_argument("overrides", nargs="*")
     p.add_argument("--episodes", type=int, default=1000)
     p.add_argument("--epochs", type=int, default=6)
+    p = commands.add_parser("prior")
+    p.add_argument("checkpoint")
+    p.add_argument("--episodes", type=int, default=200)
     p = commands.add_parser("collisions")
     p.add_argument("models", nargs="+")
     p.add_argument("--episodes", type=int, default=300)
     args = parser.parse_args()
-    {"train": train, "clone": clone, "collisions": collisions}[args.command](args)
+    {"train": train, "clone": clone, "prior": prior, "collisions": collisions}[args.command](args)
 
 
 if __name__ == "__main__":

@@ -232,7 +232,8 @@ def _markdown(preset: Preset, meta: Mapping[str, Any], tables: Mapping[str, Any]
     if rounds:
         outcomes = "; ".join(f"round {r['round']}: " + ", ".join(f"{k} {v}" for k, v in sorted(r["outcomes"].items()))
                              for r in rounds)
-        lines += [f"DAgger (GPT with vehicle attention): {len(rounds)} rounds of {preset.pretrain.dagger_episodes} "
+        lines += [f"DAgger (GPT with vehicle attention): {len(rounds)} round{'s' if len(rounds) != 1 else ''} of "
+                  f"{preset.pretrain.dagger_episodes} "
                   f"episodes of the clone on fresh TRS seeds, labelled by the demonstrator ({outcomes})."]
     if preset.train.margin_weight > 0:
         lines += [f"DRL-GPT fine-tuning: DQfD (`sb3_gpt.DQfD`: Double DQN targets plus the large-margin loss on the "

@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+import zipfile
 
 import pytest
 from PIL import Image
@@ -63,6 +64,12 @@ def test_the_quick_preset_writes_every_report_file_and_they_parse(quick_run):
                 image.verify()
     text = (report / "report.md").read_text()
     assert "## Table 2 analogue: TES" in text and "## Table 3 analogue: ablation" in text
+    # the quick preset's recipe: RBS demonstrations, one DAgger round, DQfD fine-tuning, each named in the report
+    assert "40 successful episodes of `rbs`" in text and "DAgger (GPT with vehicle attention): 1 round of 6" in text
+    assert "DQfD" in text
+    assert json.loads((quick_run / "runs" / "drl_gpt_seed0" / "result.json").read_text())["steps"] == 1200
+    with zipfile.ZipFile(quick_run / "runs" / "drl_gpt_seed0" / "model.zip") as archive:
+        assert json.loads(archive.read("data"))["margin_weight"] == 1.0  # trained as DQfD
     curves = {r["variant"]: r for r in results["training"]}
     assert curves["drl_gpt"]["eval_steps"] == [0, 400, 800, 1200]
     for run in curves.values():  # the evaluated policy: the best on the validation episodes (earliest of ties)
