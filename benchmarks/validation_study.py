@@ -1,10 +1,12 @@
 """Recipe exploration on validation seeds only (never TES): what docs/results.md's "After the paper run" reports.
 
-    python benchmarks/validation_study.py train NAME VARIANT SEED [--demos-in-replay DIR] [section.key=value ...]
-    python benchmarks/validation_study.py clone DEMONSTRATOR OUT [--episodes 1000] [--epochs 6] [section.key=value ...]
-    python benchmarks/validation_study.py train NAME drl_gpt SEED --gpt OUT/gpt train.margin_weight=1.0 ...
+    python benchmarks/validation_study.py train NAME VARIANT SEED [section.key=value ...] [--gpt DIR]
+                                                [--demos-in-replay DIR]
+    python benchmarks/validation_study.py clone DEMONSTRATOR OUT [section.key=value ...] [--episodes 1000] [--epochs 6]
     python benchmarks/validation_study.py prior GPT_CHECKPOINT [--episodes 200]
     python benchmarks/validation_study.py collisions MODEL.zip [MODEL.zip ...] [--episodes 300]
+
+Overrides come before the options (``argparse`` ends the positional list at the first option).
 
 ``train``: one DQN run of the ``paper`` preset with overrides (as ``intersection-gym reproduce --set`` takes them),
 through the reproduction's own ``train_run`` (learning curve on the validation seeds); ``--demos-in-replay`` first
