@@ -20,7 +20,8 @@ policy's outcomes on 200 validation seeds. Demonstrations already in ``OUT/demos
 
 ``prior``: a pretrained GPT's greedy policy (no DQN) on validation seeds.
 
-``collisions``: who each DQN model collides with on validation seeds, by the other vehicle's arm and manoeuvre.
+``collisions``: each DQN model's outcomes on validation seeds, and whom they collide with, by the other vehicle's
+arm and manoeuvre.
 """
 
 from __future__ import annotations
@@ -127,6 +128,7 @@ def collisions(args: argparse.Namespace) -> None:
     for path in args.models:
         model = load_dqn(path, device="cpu")
         env = gym.make(ENV_ID)
+        outcomes: collections.Counter[str] = collections.Counter()
         for seed in range(VALIDATION_SEEDS.start, VALIDATION_SEEDS.start + args.episodes):
             obs, info = env.reset(seed=seed)
             episodes += 1
@@ -135,9 +137,11 @@ def collisions(args: argparse.Namespace) -> None:
                 action, _ = model.predict(obs, deterministic=True)
                 obs, _, terminated, truncated, info = env.step(int(action))
                 done = terminated or truncated
+            outcomes[info["episode_summary"]["outcome"]] += 1
             if info["crashed"]:
                 found[(info["route"], kind(info["route"], info["collision_with"]))] += 1
         env.close()
+        print(f"{path}: {dict(outcomes)}")
     print(f"{episodes} episodes, {sum(found.values())} collisions")
     for (route, other), count in found.most_common():
         print(f"  ego {route:8s} with {other}: {count}")
