@@ -106,7 +106,8 @@ def dagger(fit: Callable[[Sequence[Episode]], Policy], demonstrator: Policy, con
     """
     if rounds < 0 or episodes_per_round < 1:
         raise ValueError(f"rounds = {rounds!r}, episodes_per_round = {episodes_per_round!r}; expected >= 0 and >= 1")
-    learner = fit(list(episodes))
+    final_fit = final_fit or fit
+    learner = (fit if rounds else final_fit)(list(episodes))
     added: list[Episode] = []
     history: list[dict[str, Any]] = []
     env = gym.make(ENV_ID, config=config)
@@ -120,8 +121,7 @@ def dagger(fit: Callable[[Sequence[Episode]], Policy], demonstrator: Policy, con
                 outcomes[summary["outcome"]] += 1
                 added.append(episode)
             history.append({"round": r + 1, "seeds": [seeds.start, seeds.stop - 1], "outcomes": dict(outcomes)})
-            last = r == rounds - 1
-            learner = (final_fit or fit)([*episodes, *added]) if last else fit([*episodes, *added])
+            learner = (final_fit if r == rounds - 1 else fit)([*episodes, *added])
     finally:
         env.close()
     return learner, added, history

@@ -79,6 +79,9 @@ def test_dagger_fits_on_the_growing_aggregate_and_rolls_out_each_new_learner():
     assert learner.action == ACCELERATE  # the learner of the last fit
     # round 2 rolled out the braking learner: it stands still, so its episodes time out or end standing
     assert added[2].infos["speed"][-1] < 0.5
+    _, none_added, no_rounds = dagger(fit, rbs, CONFIG, demos, rounds=0, episodes_per_round=1, first_seed=500,
+                                      final_fit=final_fit, progress=False)
+    assert finals == [6, 2] and none_added == [] and no_rounds == []  # no rounds: the one fit is the final one
 
 
 def test_dagger_refuses_seeds_outside_the_training_scenarios():
