@@ -14,6 +14,10 @@ every state it visits with the demonstrator's action, adds those steps to the da
 
 The demonstrator's per-episode memory (e.g. RBS's "stopped at the all-way stop" flag) follows the observations of
 the episode being played, so it labels the learner's states as it would decide had it driven there itself.
+
+Why not the ``imitation`` library's DAgger: its trainer fits its own behaviour-cloning policies (SB3 actor-critic
+policies) on its own transition types; here the learner is a GPT trained by :func:`sb3_gpt.pretrain` on the
+dataset's episodes, so the loop itself (a few lines) is written out and the fitting is the caller's.
 """
 
 from __future__ import annotations
