@@ -81,8 +81,10 @@ def clone(args: argparse.Namespace) -> None:
     from sb3_gpt import ClonedPolicy, load_checkpoint
 
     # validated like --set; the reproduction's own stages: demonstrations, then cloning (and DAgger rounds if asked)
+    # SUMO's driver can only label its own episodes: no DAgger rounds for it unless an override asks (and is refused)
+    no_dagger = ["pretrain.dagger_rounds=0"] if args.demonstrator == "expert" else []
     preset = load_preset("paper", [f"demos.demonstrator='{args.demonstrator}'", f"demos.episodes={args.episodes}",
-                                   f"pretrain.epochs={args.epochs}", *args.overrides])
+                                   f"pretrain.epochs={args.epochs}", *no_dagger, *args.overrides])
     out = Path(args.out).absolute()  # the checkpoint records the demonstrations' path for DQfD fine-tuning
     out.mkdir(parents=True, exist_ok=True)
     demos = stage_demos(preset, out, force=False, progress=False)

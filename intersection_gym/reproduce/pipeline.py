@@ -155,10 +155,8 @@ def stage_pretrain(preset: Preset, out: Path, demos: Path, vehicle_attention: bo
         learner, added, rounds = dagger(round_fit, make_decision_maker(name, demo_config), demo_config,
                                         load_split(demos, "train"), cfg.dagger_rounds, cfg.dagger_episodes,
                                         first_seed, final_fit=fit, progress=progress)
-        rollouts = out / f"{final.name}_dagger"
-        partial = out / f".{rollouts.name}.partial"
-        _write_labelled(partial, added, demo_config, name, {"dagger_rounds": rounds})
-        replace_dir(partial, rollouts)
+        rollouts = out / f"{final.name}_dagger"  # write_dataset is atomic: staged, then renamed into place
+        _write_labelled(rollouts, added, demo_config, name, {"dagger_rounds": rounds})
         metadata.update(dagger_rounds=rounds, dagger_dataset=str(rollouts))
     else:
         learner = fit(load_split(demos, "train"))
