@@ -5,8 +5,9 @@
 
 Stages, each reused by a later run with the same ``--out`` unless ``--force``:
 
-1. ``demos/``: expert demonstrations (SUMO's driver) on TRS seeds.
-2. ``gpt/`` and ``gpt_no_attention/``: behaviour cloning of the GPT with and without vehicle (entity) attention.
+1. ``demos/``: demonstrations by ``demos.demonstrator`` (SUMO's driver, or a baseline) on TRS seeds.
+2. ``gpt/`` and ``gpt_no_attention/``: behaviour cloning of the GPT with and without vehicle (entity) attention
+   (side by side in two processes when ``run.workers >= 2``).
 3. ``runs/<variant>_seed<k>/``: DQN runs of every variant and seed (see :mod:`.training`; resumable mid-run).
 4. ``eval/<split>/<method>.json``: every method on the first ``evaluate.episodes`` seeds of TRS and TES, and
    ``transfer/<setting>/<method>.json``: trained agents under other env settings (highway-env, denser traffic).
@@ -69,9 +70,8 @@ def reproduce(preset: Preset, out: Path | str, *, force: bool = False, progress:
 
     runs = [out / "runs" / run_name(v, s) / "result.json" for v in preset.train.variants for s in preset.run.seeds]
     demos = timed("demos", (out / "demos").exists(), stage_demos, preset, out, force, progress)
-    timed("pretrain", (out / "gpt").exists(), stage_pretrain, preset, out, demos, True, force, progress)
-    timed("pretrain_no_attention", (out / "gpt_no_attention").exists(), stage_pretrain, preset, out, demos, False,
-          force, progress)
+    timed("pretrain", all((out / folder).exists() for folder in CLONED.values()), stage_pretrain_both, preset, out,
+          demos, force, progress)
     timed("train", all(p.is_file() for p in runs), stage_train, preset, out, force, progress)
     jobs_done = all(job_path(out, key).is_file() for key in evaluation_jobs(preset, out))
     timed("evaluate", jobs_done, stage_evaluate, preset, out, force, progress)
@@ -164,6 +164,32 @@ def stage_pretrain(preset: Preset, out: Path, demos: Path, vehicle_attention: bo
                     metadata={**metadata, "history": histories[-1], "round_histories": histories,
                               "pretrain_seconds": time.perf_counter() - started})
     return final
+
+
+def stage_pretrain_both(preset: Preset, out: Path, demos: Path, force: bool, progress: bool) -> None:
+    """:func:`stage_pretrain` with and without vehicle attention: side by side in two processes when
+    ``run.workers >= 2`` (pretraining runs on one thread, so the second core is otherwise idle), else one after the
+    other. Side by side only the first shows its progress bars (two processes' bars would overwrite each other)."""
+    pending = [attention for attention in (True, False)
+               if force or not (out / CLONED["bc" if attention else "bc_no_attention"]).exists()]
+    if preset.run.workers < 2 or len(pending) < 2:
+        for attention in pending:
+            stage_pretrain(preset, out, demos, attention, force, progress)
+        return
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(2, mp_context=context) as pool:
+        futures = [pool.submit(_pretrain_in_process, preset, out, demos, attention, force, progress and attention)
+                   for attention in pending]
+        for future in futures:
+            future.result()  # raises a stage's error here
+
+
+def _pretrain_in_process(preset: Preset, out: Path, demos: Path, vehicle_attention: bool, force: bool,
+                         progress: bool) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    stage_pretrain(preset, out, demos, vehicle_attention, force, progress)
 
 
 def stage_train(preset: Preset, out: Path, force: bool, progress: bool) -> list[dict]:

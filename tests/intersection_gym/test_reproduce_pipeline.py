@@ -151,3 +151,25 @@ def test_the_same_preset_gives_the_same_report_numbers_on_a_rerun(tmp_path):
                        [{k: v for k, v in r.items() if k not in ("train_seconds", "env_steps_per_s")}
                         for r in results["training"]]))
     assert tables[0] == tables[1]
+
+
+def test_both_gpts_pretrained_side_by_side_equal_the_ones_pretrained_one_after_the_other(tmp_path):
+    import torch
+
+    from intersection_gym.reproduce.pipeline import stage_demos, stage_pretrain_both
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as the reproduction (and each side-by-side process) runs them
+    try:
+        weights = {}
+        for workers in (1, 2):
+            out = tmp_path / f"workers{workers}"
+            preset = load_preset("quick", [*TINY, "demos.episodes=6", f"run.workers={workers}"])
+            demos = stage_demos(preset, out, False, False)
+            stage_pretrain_both(preset, out, demos, False, False)
+            weights[workers] = {name: (out / name / "model.safetensors").read_bytes()
+                                for name in ("gpt", "gpt_no_attention")}
+    finally:
+        torch.set_num_threads(threads)
+    assert weights[1]["gpt"] != weights[1]["gpt_no_attention"]
+    assert weights[2] == weights[1]
