@@ -3,6 +3,7 @@
     python benchmarks/validation_study.py train NAME VARIANT SEED [section.key=value ...] [--gpt DIR]
                                                 [--demos-in-replay DIR]
     python benchmarks/validation_study.py clone DEMONSTRATOR OUT [section.key=value ...] [--episodes 1000] [--epochs 6]
+    python benchmarks/validation_study.py refit GPT_CHECKPOINT OUT [--epochs 100] [--d-model 64]
     python benchmarks/validation_study.py prior GPT_CHECKPOINT [--episodes 200]
     python benchmarks/validation_study.py collisions MODEL.zip [MODEL.zip ...] [--episodes 300]
 
@@ -17,6 +18,10 @@ adds every transition of a demonstration dataset to the replay buffer. ``--gpt``
 (SUMO's driver; ``env.*`` overrides go to its env, e.g. ``env.ego.max_decel=3.0``) on TRS seeds, behaviour cloning
 of the GPT (plus DAgger with ``pretrain.dagger_rounds=N``) by the reproduction's own stages, and the cloned
 policy's outcomes on 200 validation seeds. Demonstrations already in ``OUT/demos`` are reused.
+
+``refit``: behaviour cloning of a new GPT (the checkpoint's architecture, ``--d-model`` wide) on the data the
+checkpoint was cloned on (its demonstrations' training split plus its DAgger episodes), for other training lengths
+and widths without redoing the DAgger rounds; prints accuracies every 5 epochs and saves the clone to ``OUT``.
 
 ``prior``: a pretrained GPT's greedy policy (no DQN) on validation seeds.
 
@@ -101,6 +106,37 @@ def clone(args: argparse.Namespace) -> None:
           f"validation success {success:.3f}; by route {sorted(outcomes.items())}")
 
 
+def refit(args: argparse.Namespace) -> None:
+    import dataclasses
+
+    import torch
+
+    from intersection_gym.actions import action_space
+    from intersection_gym.data.dataset import load_episodes, load_split
+    from intersection_gym.observation import observation_space
+    from intersection_gym.reproduce.preset import load_preset
+    from sb3_gpt import pretrain, read_checkpoint_config, save_checkpoint
+
+    torch.set_num_threads(1)  # as the reproduction pretrains
+    source = read_checkpoint_config(args.checkpoint)
+    metadata, paper = source["metadata"], load_preset("paper").pretrain
+    episodes = load_split(metadata["dataset"], "train")
+    if metadata.get("dagger_dataset"):
+        episodes += load_episodes(metadata["dagger_dataset"])
+    config = dataclasses.replace(source["gpt_config"], d_model=args.d_model)
+    started = time.perf_counter()
+    model, history = pretrain(episodes, config, epochs=args.epochs, batch_size=paper.batch_size, lr=paper.lr,
+                              val_episodes=load_split(metadata["dataset"], "test"), seed=0, progress=False)
+    print(f"{len(episodes)} episodes, d_model {args.d_model}, {args.epochs} epochs: "
+          f"{time.perf_counter() - started:.0f} s")
+    for h in history[::5] + ([history[-1]] if (len(history) - 1) % 5 else []):
+        print(f"epoch {h['epoch']:.0f}: training accuracy {h['train_accuracy']:.3f}, "
+              f"validation accuracy {h['val_accuracy']:.3f}")
+    env_config = load_preset("paper").env_config()
+    save_checkpoint(model, args.out, observation_space(env_config), action_space(env_config.action), overwrite=True,
+                    metadata={**metadata, "history": history, "refit_of": str(args.checkpoint)})
+
+
 def prior(args: argparse.Namespace) -> None:
     from intersection_gym.evaluation import evaluate_decision_maker
     from sb3_gpt import ClonedPolicy, load_checkpoint
@@ -165,6 +201,11 @@ def main() -> None:
     p.add_argument("overrides", nargs="*")
     p.add_argument("--episodes", type=int, default=1000)
     p.add_argument("--epochs", type=int, default=6)
+    p = commands.add_parser("refit")
+    p.add_argument("checkpoint")
+    p.add_argument("out")
+    p.add_argument("--epochs", type=int, default=100)
+    p.add_argument("--d-model", type=int, default=64)
     p = commands.add_parser("prior")
     p.add_argument("checkpoint")
     p.add_argument("--episodes", type=int, default=200)
@@ -172,7 +213,7 @@ def main() -> None:
     p.add_argument("models", nargs="+")
     p.add_argument("--episodes", type=int, default=300)
     args = parser.parse_args()
-    {"train": train, "clone": clone, "prior": prior, "collisions": collisions}[args.command](args)
+    {"train": train, "clone": clone, "refit": refit, "prior": prior, "collisions": collisions}[args.command](args)
 
 
 if __name__ == "__main__":
