@@ -5,6 +5,7 @@
     python benchmarks/validation_study.py clone DEMONSTRATOR OUT [section.key=value ...] [--episodes 1000] [--epochs 6]
     python benchmarks/validation_study.py refit GPT_CHECKPOINT OUT [--epochs 100] [--d-model 64]
     python benchmarks/validation_study.py prior GPT_CHECKPOINT [--episodes 200]
+    python benchmarks/validation_study.py baseline {rbs,fls,dijkstra,expert} [--episodes 200]
     python benchmarks/validation_study.py collisions MODEL.zip [MODEL.zip ...] [--episodes 300]
 
 Overrides come before the options (``argparse`` ends the positional list at the first option).
@@ -24,6 +25,8 @@ checkpoint was cloned on (its demonstrations' training split plus its DAgger epi
 and widths without redoing the DAgger rounds; prints accuracies every 5 epochs and saves the clone to ``OUT``.
 
 ``prior``: a pretrained GPT's greedy policy (no DQN) on validation seeds.
+
+``baseline``: a classical decision-maker (or SUMO's driver) on validation seeds, for comparison with ``prior``.
 
 ``collisions``: each DQN model's outcomes on validation seeds, and whom they collide with, by the other vehicle's
 arm and manoeuvre.
@@ -150,6 +153,18 @@ def prior(args: argparse.Namespace) -> None:
           f"rolled out on TRS): {[r['outcomes'] for r in info['metadata'].get('dagger_rounds', [])]}")
 
 
+def baseline(args: argparse.Namespace) -> None:
+    from intersection_gym.evaluation import evaluate_decision_maker, make_decision_maker, method_config
+    from intersection_gym.reproduce.preset import load_preset
+
+    config = method_config(args.name, load_preset("paper").env_config())
+    records = evaluate_decision_maker(make_decision_maker(args.name, config), config,
+                                      range(VALIDATION_SEEDS.start, VALIDATION_SEEDS.start + args.episodes),
+                                      progress=False)
+    outcomes = collections.Counter(r["outcome"] for r in records)
+    print(f"{args.name}: {args.episodes} validation episodes: {dict(outcomes)}")
+
+
 def collisions(args: argparse.Namespace) -> None:
     import sb3_gpt  # noqa: F401  (registers GPTQPolicy)
     from intersection_gym.training_callbacks import load_dqn
@@ -209,11 +224,15 @@ def main() -> None:
     p = commands.add_parser("prior")
     p.add_argument("checkpoint")
     p.add_argument("--episodes", type=int, default=200)
+    p = commands.add_parser("baseline")
+    p.add_argument("name", choices=["rbs", "fls", "dijkstra", "expert"])
+    p.add_argument("--episodes", type=int, default=200)
     p = commands.add_parser("collisions")
     p.add_argument("models", nargs="+")
     p.add_argument("--episodes", type=int, default=300)
     args = parser.parse_args()
-    {"train": train, "clone": clone, "refit": refit, "prior": prior, "collisions": collisions}[args.command](args)
+    {"train": train, "clone": clone, "refit": refit, "prior": prior, "baseline": baseline,
+     "collisions": collisions}[args.command](args)
 
 
 if __name__ == "__main__":
