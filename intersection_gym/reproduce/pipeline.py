@@ -167,29 +167,26 @@ def stage_pretrain(preset: Preset, out: Path, demos: Path, vehicle_attention: bo
 
 
 def stage_pretrain_both(preset: Preset, out: Path, demos: Path, force: bool, progress: bool) -> None:
-    """:func:`stage_pretrain` with and without vehicle attention: side by side in two processes when
-    ``run.workers >= 2`` (pretraining runs on one thread, so the second core is otherwise idle), else one after the
-    other. Side by side only the first shows its progress bars (two processes' bars would overwrite each other)."""
+    """:func:`stage_pretrain` with and without vehicle attention. With ``run.workers >= 2`` the one without attention
+    runs side by side in a second process (pretraining runs on one thread, so the second core is otherwise idle;
+    its progress bars are not shown, they would overwrite this process's)."""
     pending = [attention for attention in (True, False)
                if force or not (out / CLONED["bc" if attention else "bc_no_attention"]).exists()]
     if preset.run.workers < 2 or len(pending) < 2:
         for attention in pending:
             stage_pretrain(preset, out, demos, attention, force, progress)
         return
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(2, mp_context=context) as pool:
-        futures = [pool.submit(_pretrain_in_process, preset, out, demos, attention, force, progress and attention)
-                   for attention in pending]
-        for future in futures:
-            future.result()  # raises a stage's error here
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        without_attention = pool.submit(_pretrain_in_process, preset, out, demos, False, force)
+        stage_pretrain(preset, out, demos, True, force, progress)
+        without_attention.result()  # raises its error here
 
 
-def _pretrain_in_process(preset: Preset, out: Path, demos: Path, vehicle_attention: bool, force: bool,
-                         progress: bool) -> None:
+def _pretrain_in_process(preset: Preset, out: Path, demos: Path, vehicle_attention: bool, force: bool) -> None:
     import torch
 
     torch.set_num_threads(1)
-    stage_pretrain(preset, out, demos, vehicle_attention, force, progress)
+    stage_pretrain(preset, out, demos, vehicle_attention, force, progress=False)
 
 
 def stage_train(preset: Preset, out: Path, force: bool, progress: bool) -> list[dict]:
