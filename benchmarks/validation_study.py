@@ -3,7 +3,7 @@
     python benchmarks/validation_study.py train NAME VARIANT SEED [section.key=value ...] [--gpt DIR]
                                                 [--demos-in-replay DIR]
     python benchmarks/validation_study.py clone DEMONSTRATOR OUT [section.key=value ...] [--episodes 1000] [--epochs 6]
-    python benchmarks/validation_study.py refit GPT_CHECKPOINT OUT [--epochs 100] [--d-model 64]
+    python benchmarks/validation_study.py refit GPT_CHECKPOINT OUT [--epochs 100] [--d-model 64] [--rollouts 0]
     python benchmarks/validation_study.py prior GPT_CHECKPOINT [--episodes 200]
     python benchmarks/validation_study.py baseline {rbs,fls,dijkstra,expert} [--episodes 200]
     python benchmarks/validation_study.py collisions MODEL.zip [MODEL.zip ...] [--episodes 300]
@@ -23,6 +23,8 @@ policy's outcomes on 200 validation seeds. Demonstrations already in ``OUT/demos
 ``refit``: behaviour cloning of a new GPT (the checkpoint's architecture, ``--d-model`` wide) on the data the
 checkpoint was cloned on (its demonstrations' training split plus its DAgger episodes), for other training lengths
 and widths without redoing the DAgger rounds; prints accuracies every 5 epochs and saves the clone to ``OUT``.
+``--rollouts N`` first adds one more DAgger round: the checkpoint's own clone drives N fresh TRS episodes (seeds
+from 101,500, after the reproduction's rounds), RBS labels them (they join the refit's data, not DQfD's pairs).
 
 ``prior``: a pretrained GPT's greedy policy (no DQN) on validation seeds.
 
@@ -126,6 +128,8 @@ def refit(args: argparse.Namespace) -> None:
     episodes = load_split(metadata["dataset"], "train")
     if metadata.get("dagger_dataset"):
         episodes += load_episodes(metadata["dagger_dataset"])
+    if args.rollouts:
+        episodes += extra_dagger_round(args.checkpoint, args.rollouts)
     config = dataclasses.replace(source["gpt_config"], d_model=args.d_model)
     started = time.perf_counter()
     model, history = pretrain(episodes, config, epochs=args.epochs, batch_size=paper.batch_size, lr=paper.lr,
@@ -138,6 +142,28 @@ def refit(args: argparse.Namespace) -> None:
     env_config = load_preset("paper").env_config()
     save_checkpoint(model, args.out, observation_space(env_config), action_space(env_config.action), overwrite=True,
                     metadata={**metadata, "history": history, "refit_of": str(args.checkpoint)})
+
+
+def extra_dagger_round(checkpoint: str, rollouts: int, first_seed: int = 101_500) -> list:
+    """The checkpoint's clone drives ``rollouts`` TRS episodes from ``first_seed``; RBS labels every state."""
+    from intersection_gym.data.dagger import labelled_episode
+    from intersection_gym.evaluation import make_decision_maker
+    from intersection_gym.reproduce.preset import load_preset
+    from sb3_gpt import ClonedPolicy, load_checkpoint
+
+    config = load_preset("paper").env_config()
+    learner, demonstrator = ClonedPolicy(load_checkpoint(checkpoint)[0]), make_decision_maker("rbs", config)
+    env = gym.make(ENV_ID, config=config)
+    episodes, outcomes = [], collections.Counter()
+    try:
+        for seed in range(first_seed, first_seed + rollouts):
+            episode, summary = labelled_episode(env, seed, demonstrator, learner)
+            episodes.append(episode)
+            outcomes[summary["outcome"]] += 1
+    finally:
+        env.close()
+    print(f"extra DAgger round: the clone on TRS seeds {first_seed}..{first_seed + rollouts - 1}: {dict(outcomes)}")
+    return episodes
 
 
 def prior(args: argparse.Namespace) -> None:
@@ -221,6 +247,7 @@ def main() -> None:
     p.add_argument("out")
     p.add_argument("--epochs", type=int, default=100)
     p.add_argument("--d-model", type=int, default=64)
+    p.add_argument("--rollouts", type=int, default=0)
     p = commands.add_parser("prior")
     p.add_argument("checkpoint")
     p.add_argument("--episodes", type=int, default=200)
