@@ -4,6 +4,7 @@
                                                 [--demos-in-replay DIR]
     python benchmarks/validation_study.py clone DEMONSTRATOR OUT [section.key=value ...] [--episodes 1000] [--epochs 6]
     python benchmarks/validation_study.py refit GPT_CHECKPOINT OUT [--epochs 100] [--d-model 64] [--rollouts 0]
+                                                [--action-weights 1,1,1]
     python benchmarks/validation_study.py prior GPT_CHECKPOINT [--episodes 200]
     python benchmarks/validation_study.py baseline {rbs,fls,dijkstra,expert} [--episodes 200]
     python benchmarks/validation_study.py collisions MODEL.zip [MODEL.zip ...] [--episodes 300]
@@ -25,6 +26,7 @@ checkpoint was cloned on (its demonstrations' training split plus its DAgger epi
 and widths without redoing the DAgger rounds; prints accuracies every 5 epochs and saves the clone to ``OUT``.
 ``--rollouts N`` first adds one more DAgger round: the checkpoint's own clone drives N fresh TRS episodes (seeds
 from 101,500, after the reproduction's rounds), RBS labels them (they join the refit's data, not DQfD's pairs).
+``--action-weights`` weighs the cross-entropy per action (decelerate, keep, accelerate).
 
 ``prior``: a pretrained GPT's greedy policy (no DQN) on validation seeds.
 
@@ -132,8 +134,10 @@ def refit(args: argparse.Namespace) -> None:
         episodes += extra_dagger_round(args.checkpoint, args.rollouts)
     config = dataclasses.replace(source["gpt_config"], d_model=args.d_model)
     started = time.perf_counter()
+    weights = [float(w) for w in args.action_weights.split(",")] if args.action_weights else None
     model, history = pretrain(episodes, config, epochs=args.epochs, batch_size=paper.batch_size, lr=paper.lr,
-                              val_episodes=load_split(metadata["dataset"], "test"), seed=0, progress=False)
+                              val_episodes=load_split(metadata["dataset"], "test"), seed=0, action_weights=weights,
+                              progress=False)
     print(f"{len(episodes)} episodes, d_model {args.d_model}, {args.epochs} epochs: "
           f"{time.perf_counter() - started:.0f} s")
     for h in history[::5] + ([history[-1]] if (len(history) - 1) % 5 else []):
@@ -248,6 +252,7 @@ def main() -> None:
     p.add_argument("--epochs", type=int, default=100)
     p.add_argument("--d-model", type=int, default=64)
     p.add_argument("--rollouts", type=int, default=0)
+    p.add_argument("--action-weights", default=None)
     p = commands.add_parser("prior")
     p.add_argument("checkpoint")
     p.add_argument("--episodes", type=int, default=200)

@@ -115,6 +115,7 @@ def pretrain(
     val_episodes: Sequence[Any] | None = None,
     seed: int = 0,
     aux_weight: float = 0.0,
+    action_weights: Sequence[float] | None = None,
     progress: bool = True,
     device: str | torch.device = "cpu",
 ) -> tuple[GPT, list[dict[str, float]]]:
@@ -133,6 +134,9 @@ def pretrain(
     :param val_episodes: held-out episodes, evaluated after every epoch
     :param seed: seeds the initialisation (torch) and the batch order (numpy)
     :param aux_weight: weight of the next-observation MSE (needs ``config.aux_next_obs``)
+    :param action_weights: one positive weight per action for the training cross-entropy (``torch``'s ``weight``:
+        a weighted mean over positions); e.g. a larger weight on braking makes mistaking a demonstrated brake
+        costlier. ``None``: all 1. Validation metrics stay unweighted
     :param progress: show a tqdm progress bar
     :param device: where to train
     :return: ``(model, history)``: the model after the last epoch, in eval mode, and one dict per epoch with
@@ -147,6 +151,13 @@ def pretrain(
         raise ValueError("aux_weight > 0 needs a config with aux_next_obs=True")
     if epochs < 1 or batch_size < 1:
         raise ValueError("epochs and batch_size must be >= 1")
+    weights = None
+    if action_weights is not None:
+        weights = torch.as_tensor(action_weights, dtype=torch.float32)
+        if weights.shape != (config.n_actions,) or not bool(torch.all(torch.isfinite(weights) & (weights > 0))):
+            raise ValueError(f"action_weights = {list(action_weights)!r}; expected {config.n_actions} positive "
+                             "finite numbers, one per action")
+        weights = weights.to(device)
     train = make_windows(episodes, config.context_length)
     val = make_windows(val_episodes, config.context_length) if val_episodes else None
     for name, data in (("episodes", train), ("val_episodes", val)):
@@ -169,7 +180,8 @@ def pretrain(
         order = torch.from_numpy(rng.permutation(len(train)))
         for ids in order.split(batch_size):
             batch = [t.to(device) for t in train.batch(ids)]
-            loss, action_loss, aux_loss, correct = _losses(model, *batch, aux_weight=aux_weight)
+            loss, action_loss, aux_loss, correct = _losses(model, *batch, aux_weight=aux_weight,
+                                                           action_weights=weights)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             if grad_clip > 0:
@@ -238,11 +250,13 @@ def _losses(
     next_obs: torch.Tensor,
     has_next: torch.Tensor,
     aux_weight: float,
+    action_weights: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
     """:return: ``(objective, action cross-entropy, aux MSE, correct greedy actions at the last position)``"""
     hidden = model.hidden(obs)
     logits = model.action_head(hidden)
-    action_loss = F.cross_entropy(logits.flatten(0, 1), actions.flatten(), ignore_index=IGNORE)
+    action_loss = F.cross_entropy(logits.flatten(0, 1), actions.flatten(), weight=action_weights,
+                                  ignore_index=IGNORE)
     aux_loss = torch.zeros((), device=obs.device)
     if aux_weight > 0:
         aux_loss = _masked_mse(model.predict_next_obs(hidden), next_obs, has_next)

@@ -104,3 +104,27 @@ def test_cli_pretrains_a_minari_dataset(expert_episodes, tmp_path, monkeypatch: 
     model, info = load_checkpoint(tmp_path / "ckpt", spaces.Box(-1.0, 1.0, (2, 4, 5), np.float32))
     assert model.config.context_length == 2
     assert info["metadata"]["dataset"] == "toy/expert-v0" and len(info["metadata"]["history"]) == 1
+
+
+def test_action_weights_make_the_weighted_action_predicted_more_often(expert_episodes, tiny_config: GPTConfig) -> None:
+    episodes = expert_episodes(20, seed=0, steps=10)
+    windows = make_windows(episodes, tiny_config.context_length)
+    obs, actions, _, _ = windows.batch(torch.arange(len(windows)))
+
+    def predicted_zeros(weights) -> int:
+        model, _ = pretrain(episodes, tiny_config, epochs=3, batch_size=32, lr=3e-3, warmup_steps=5,
+                            action_weights=weights, seed=1, progress=False)
+        with torch.no_grad():
+            return int((model.action_head(model.hidden(obs))[:, -1].argmax(-1) == 0).sum())
+
+    demonstrated = int((actions[:, -1] == 0).sum())
+    plain, braking_weighted = predicted_zeros(None), predicted_zeros([20.0, 1.0, 1.0])
+    assert braking_weighted > plain, (plain, braking_weighted, demonstrated)
+    # equal weights are the plain mean (the weighted mean divides by the weights' sum)
+    _, history_plain = pretrain(episodes, tiny_config, epochs=1, seed=2, progress=False)
+    _, history_equal = pretrain(episodes, tiny_config, epochs=1, action_weights=[3.0, 3.0, 3.0], seed=2,
+                                progress=False)
+    assert history_equal[0]["train_loss"] == pytest.approx(history_plain[0]["train_loss"], rel=1e-4)
+    for bad in ([1.0, 1.0], [1.0, 0.0, 1.0], [1.0, float("nan"), 1.0]):
+        with pytest.raises(ValueError, match=r"action_weights = .*expected 3 positive finite numbers"):
+            pretrain(episodes, tiny_config, epochs=1, action_weights=bad, progress=False)
