@@ -149,25 +149,20 @@ def refit(args: argparse.Namespace) -> None:
 
 
 def extra_dagger_round(checkpoint: str, rollouts: int, first_seed: int = 101_500) -> list:
-    """The checkpoint's clone drives ``rollouts`` TRS episodes from ``first_seed``; RBS labels every state."""
-    from intersection_gym.data.dagger import labelled_episode
+    """One round of the library's DAgger with the checkpoint's clone as the learner: it drives ``rollouts`` TRS
+    episodes from ``first_seed``, RBS labels every state; returns those episodes."""
+    from intersection_gym.data.dagger import dagger
     from intersection_gym.evaluation import make_decision_maker
     from intersection_gym.reproduce.preset import load_preset
     from sb3_gpt import ClonedPolicy, load_checkpoint
 
     config = load_preset("paper").env_config()
-    learner, demonstrator = ClonedPolicy(load_checkpoint(checkpoint)[0]), make_decision_maker("rbs", config)
-    env = gym.make(ENV_ID, config=config)
-    episodes, outcomes = [], collections.Counter()
-    try:
-        for seed in range(first_seed, first_seed + rollouts):
-            episode, summary = labelled_episode(env, seed, demonstrator, learner)
-            episodes.append(episode)
-            outcomes[summary["outcome"]] += 1
-    finally:
-        env.close()
-    print(f"extra DAgger round: the clone on TRS seeds {first_seed}..{first_seed + rollouts - 1}: {dict(outcomes)}")
-    return episodes
+    clone = ClonedPolicy(load_checkpoint(checkpoint)[0])
+    # fit = "the clone we already have"; the refit on everything happens in refit() itself
+    _, added, rounds = dagger(lambda episodes: clone, make_decision_maker("rbs", config), config, [], 1, rollouts,
+                              first_seed, progress=False)
+    print(f"extra DAgger round: the clone on TRS seeds {rounds[0]['seeds']}: {rounds[0]['outcomes']}")
+    return added
 
 
 def prior(args: argparse.Namespace) -> None:
