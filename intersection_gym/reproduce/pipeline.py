@@ -125,7 +125,7 @@ def stage_pretrain(preset: Preset, out: Path, demos: Path, vehicle_attention: bo
     from intersection_gym.observation import observation_space
     from sb3_gpt import ClonedPolicy, GPTConfig, pretrain, save_checkpoint
 
-    final = out / ("gpt" if vehicle_attention else "gpt_no_attention")
+    final = checkpoint_dir(out, vehicle_attention)
     if final.exists() and not force:
         return final
     cfg = preset.pretrain
@@ -166,12 +166,16 @@ def stage_pretrain(preset: Preset, out: Path, demos: Path, vehicle_attention: bo
     return final
 
 
+def checkpoint_dir(out: Path, vehicle_attention: bool) -> Path:
+    """Where :func:`stage_pretrain` saves the GPT with (``gpt/``) or without (``gpt_no_attention/``) attention."""
+    return out / CLONED["bc" if vehicle_attention else "bc_no_attention"]
+
+
 def stage_pretrain_both(preset: Preset, out: Path, demos: Path, force: bool, progress: bool) -> None:
     """:func:`stage_pretrain` with and without vehicle attention. With ``run.workers >= 2`` the one without attention
     runs side by side in a second process (pretraining runs on one thread, so the second core is otherwise idle;
     its progress bars are not shown, they would overwrite this process's)."""
-    pending = [attention for attention in (True, False)
-               if force or not (out / CLONED["bc" if attention else "bc_no_attention"]).exists()]
+    pending = [attention for attention in (True, False) if force or not checkpoint_dir(out, attention).exists()]
     if preset.run.workers < 2 or len(pending) < 2:
         for attention in pending:
             stage_pretrain(preset, out, demos, attention, force, progress)
