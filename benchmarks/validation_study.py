@@ -4,8 +4,8 @@
                                                 [--demos-in-replay DIR]
     python benchmarks/validation_study.py clone DEMONSTRATOR OUT [section.key=value ...] [--episodes 1000] [--epochs 6]
     python benchmarks/validation_study.py refit GPT_CHECKPOINT OUT [--epochs 100] [--d-model 64] [--rollouts 0]
-                                                [--action-weights 1,1,1]
-    python benchmarks/validation_study.py prior GPT_CHECKPOINT [--episodes 200]
+                                                [--rollout-seed 101500] [--keep all|hard] [--action-weights 1,1,1]
+    python benchmarks/validation_study.py prior GPT_CHECKPOINT [GPT_CHECKPOINT ...] [--episodes 200]
     python benchmarks/validation_study.py baseline {rbs,fls,dijkstra,expert} [--episodes 200]
     python benchmarks/validation_study.py collisions MODEL.zip [MODEL.zip ...] [--episodes 300]
 
@@ -25,10 +25,13 @@ policy's outcomes on 200 validation seeds. Demonstrations already in ``OUT/demos
 checkpoint was cloned on (its demonstrations' training split plus its DAgger episodes), for other training lengths
 and widths without redoing the DAgger rounds; prints accuracies every 5 epochs and saves the clone to ``OUT``.
 ``--rollouts N`` first adds one more DAgger round: the checkpoint's own clone drives N fresh TRS episodes (seeds
-from 101,500, after the reproduction's rounds), RBS labels them (they join the refit's data, not DQfD's pairs).
+from ``--rollout-seed``, default 101,500, after the reproduction's rounds), RBS labels them (they join the
+refit's data, not DQfD's pairs). ``--keep hard`` keeps only the hard ones of those episodes: each one the clone
+failed (three times over), and each one in which it accelerated where RBS decelerates or the other way round.
 ``--action-weights`` weighs the cross-entropy per action (decelerate, keep, accelerate).
 
-``prior``: a pretrained GPT's greedy policy (no DQN) on validation seeds.
+``prior``: a pretrained GPT's greedy policy (no DQN) on validation seeds; given several checkpoints, their
+ensemble (the action with the largest mean of the GPTs' action probabilities).
 
 ``baseline``: a classical decision-maker (or SUMO's driver) on validation seeds, for comparison with ``prior``.
 
@@ -131,7 +134,8 @@ def refit(args: argparse.Namespace) -> None:
     if metadata.get("dagger_dataset"):
         episodes += load_episodes(metadata["dagger_dataset"])
     if args.rollouts:
-        episodes += extra_dagger_round(args.checkpoint, args.rollouts)
+        added = extra_dagger_round(args.checkpoint, args.rollouts, args.rollout_seed)
+        episodes += hard_episodes(args.checkpoint, added) if args.keep == "hard" else added
     config = dataclasses.replace(source["gpt_config"], d_model=args.d_model)
     started = time.perf_counter()
     weights = [float(w) for w in args.action_weights.split(",")] if args.action_weights else None
@@ -165,17 +169,57 @@ def extra_dagger_round(checkpoint: str, rollouts: int, first_seed: int = 101_500
     return added
 
 
+def hard_episodes(checkpoint: str, episodes: list) -> list:
+    """The rollout episodes worth more data: those the checkpoint's clone failed (each three times), and those in
+    which it accelerated where the labels decelerate or the other way round (once)."""
+    from intersection_gym.actions import ACCELERATE, DECELERATE
+    from sb3_gpt import ClonedPolicy, load_checkpoint
+
+    clone = ClonedPolicy(load_checkpoint(checkpoint)[0])
+    kept = []
+    for episode in episodes:
+        taken = np.asarray(clone.predict(episode.observations[:-1], deterministic=True)[0])
+        opposite = ((taken == ACCELERATE) & (episode.actions == DECELERATE)) | \
+            ((taken == DECELERATE) & (episode.actions == ACCELERATE))
+        if episode.metadata["outcome"] != "success":
+            kept += [episode] * 3
+        elif opposite.any():
+            kept.append(episode)
+    print(f"--keep hard: {len(kept)} of {len(episodes)} rollout episodes kept (failed ones three times)")
+    return kept
+
+
+class Ensemble:
+    """SB3's ``predict`` for several GPTs (context length 1): the action with the largest mean probability."""
+
+    def __init__(self, models: list) -> None:
+        self.models = models
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        import torch
+
+        obs = torch.as_tensor(np.asarray(observation, dtype=np.float32))
+        single = obs.ndim == 2
+        with torch.no_grad():
+            batch = obs[None] if single else obs
+            probabilities = sum(torch.softmax(model(batch)[:, -1], -1) for model in self.models)
+        actions = probabilities.argmax(-1).numpy()
+        return (actions[0] if single else actions), state
+
+
 def prior(args: argparse.Namespace) -> None:
     from intersection_gym.evaluation import evaluate_decision_maker
     from sb3_gpt import ClonedPolicy, load_checkpoint
 
-    model, info = load_checkpoint(args.checkpoint)
-    records = evaluate_decision_maker(ClonedPolicy(model), None,
-                                      range(VALIDATION_SEEDS.start, VALIDATION_SEEDS.start + args.episodes),
-                                      progress=False)
+    loaded = [load_checkpoint(path) for path in args.checkpoints]
+    policy = ClonedPolicy(loaded[0][0]) if len(loaded) == 1 else Ensemble([model for model, _ in loaded])
+    seeds = range(VALIDATION_SEEDS.start, VALIDATION_SEEDS.start + args.episodes)
+    records = evaluate_decision_maker(policy, None, seeds, progress=False)
     outcomes = collections.Counter(r["outcome"] for r in records)
-    print(f"{args.checkpoint}: {args.episodes} validation episodes: {dict(outcomes)}; DAgger rounds (the clone "
-          f"rolled out on TRS): {[r['outcomes'] for r in info['metadata'].get('dagger_rounds', [])]}")
+    failed = [seed for seed, r in zip(seeds, records) if r["outcome"] != "success"]
+    print(f"{' + '.join(args.checkpoints)}: {args.episodes} validation episodes: {dict(outcomes)}; failed on "
+          f"{failed}; DAgger rounds (the clone rolled out on TRS): "
+          f"{[[r['outcomes'] for r in info['metadata'].get('dagger_rounds', [])] for _, info in loaded]}")
 
 
 def baseline(args: argparse.Namespace) -> None:
@@ -183,11 +227,11 @@ def baseline(args: argparse.Namespace) -> None:
     from intersection_gym.reproduce.preset import load_preset
 
     config = method_config(args.name, load_preset("paper").env_config())
-    records = evaluate_decision_maker(make_decision_maker(args.name, config), config,
-                                      range(VALIDATION_SEEDS.start, VALIDATION_SEEDS.start + args.episodes),
-                                      progress=False)
+    seeds = range(VALIDATION_SEEDS.start, VALIDATION_SEEDS.start + args.episodes)
+    records = evaluate_decision_maker(make_decision_maker(args.name, config), config, seeds, progress=False)
     outcomes = collections.Counter(r["outcome"] for r in records)
-    print(f"{args.name}: {args.episodes} validation episodes: {dict(outcomes)}")
+    failed = [seed for seed, r in zip(seeds, records) if r["outcome"] != "success"]
+    print(f"{args.name}: {args.episodes} validation episodes: {dict(outcomes)}; failed on {failed}")
 
 
 def collisions(args: argparse.Namespace) -> None:
@@ -247,9 +291,11 @@ def main() -> None:
     p.add_argument("--epochs", type=int, default=100)
     p.add_argument("--d-model", type=int, default=64)
     p.add_argument("--rollouts", type=int, default=0)
+    p.add_argument("--rollout-seed", type=int, default=101_500)
+    p.add_argument("--keep", choices=["all", "hard"], default="all")
     p.add_argument("--action-weights", default=None)
     p = commands.add_parser("prior")
-    p.add_argument("checkpoint")
+    p.add_argument("checkpoints", nargs="+")
     p.add_argument("--episodes", type=int, default=200)
     p = commands.add_parser("baseline")
     p.add_argument("name", choices=["rbs", "fls", "dijkstra", "expert"])
