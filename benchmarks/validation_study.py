@@ -1,7 +1,7 @@
 """Recipe exploration on validation seeds only (never TES): what docs/results.md's "After the paper run" reports.
 
     python benchmarks/validation_study.py train NAME VARIANT SEED [section.key=value ...] [--gpt DIR]
-                                                [--demos-in-replay DIR]
+                                                [--demos-in-replay DIR] [--hard-seeds FILE --hard-fraction 0.5]
     python benchmarks/validation_study.py clone DEMONSTRATOR OUT [section.key=value ...] [--episodes 1000] [--epochs 6]
     python benchmarks/validation_study.py refit GPT_CHECKPOINT OUT [--epochs 100] [--d-model 64] [--rollouts 0]
                                                 [--rollout-seed 101500] [--keep all|hard] [--action-weights 1,1,1]
@@ -13,7 +13,9 @@ Overrides come before the options (``argparse`` ends the positional list at the 
 
 ``train``: one DQN run of the ``paper`` preset with overrides (as ``intersection-gym reproduce --set`` takes them),
 through the reproduction's own ``train_run`` (learning curve on the validation seeds); ``--demos-in-replay`` first
-adds every transition of a demonstration dataset to the replay buffer. ``--gpt`` names the pretrained checkpoint
+adds every transition of a demonstration dataset to the replay buffer. ``--hard-seeds`` (a file of TRS seeds,
+one per line) draws that fraction of the training episodes from those seeds (e.g. the ones the clone failed, as
+``refit`` prints them), the rest from all of TRS as usual. ``--gpt`` names the pretrained checkpoint
 (default ``runs/paper/gpt``). Output: ``runs/validation_study/NAME``.
 
 ``clone``: demonstrations from ``rbs`` (the rule-based baseline, acting through the agent's actions) or ``expert``
@@ -79,6 +81,27 @@ def train(args: argparse.Namespace) -> None:
                                                np.array([episode.rewards[t]]), np.array([done]), [info])
 
         training.DQN = DemonstrationsInReplay
+    if args.hard_seeds:
+        from intersection_gym.scenario_seeds import TRAIN_SEEDS, TrainingScenarios
+
+        hard = [int(line) for line in Path(args.hard_seeds).read_text().split()]
+        if not hard or any(seed not in TRAIN_SEEDS for seed in hard):
+            raise SystemExit(f"--hard-seeds {args.hard_seeds}: expected TRS seeds (0..699,999), one per line")
+        fraction = args.hard_fraction
+
+        class HardScenariosToo(TrainingScenarios):
+            """TRS episodes, ``fraction`` of them from the hard seeds."""
+
+            def reset(self, *, seed=None, options=None):
+                if seed is not None:
+                    self._draw = np.random.default_rng(seed)
+                pool = hard if self._draw.random() < fraction else self.seeds
+                scenario = int(pool[int(self._draw.integers(len(pool)))])
+                observation, info = self.env.reset(seed=scenario, options=options)
+                info["scenario_seed"] = scenario
+                return observation, info
+
+        training.TrainingScenarios = HardScenariosToo
     preset = load_preset("paper", args.overrides)
     out = OUT / args.name
     out.mkdir(parents=True, exist_ok=True)
@@ -165,7 +188,9 @@ def extra_dagger_round(checkpoint: str, rollouts: int, first_seed: int = 101_500
     # fit = "the clone we already have"; the refit on everything happens in refit() itself
     _, added, rounds = dagger(lambda episodes: clone, make_decision_maker("rbs", config), config, [], 1, rollouts,
                               first_seed, progress=False)
-    print(f"extra DAgger round: the clone on TRS seeds {rounds[0]['seeds']}: {rounds[0]['outcomes']}")
+    failed = [episode.seed for episode in added if episode.metadata["outcome"] != "success"]
+    print(f"extra DAgger round: the clone on TRS seeds {rounds[0]['seeds']}: {rounds[0]['outcomes']}; failed on "
+          f"{' '.join(map(str, failed))}")
     return added
 
 
@@ -279,6 +304,8 @@ def main() -> None:
     p.add_argument("overrides", nargs="*")
     p.add_argument("--demos-in-replay", default=None)
     p.add_argument("--gpt", default="runs/paper/gpt")
+    p.add_argument("--hard-seeds", default=None)
+    p.add_argument("--hard-fraction", type=float, default=0.5)
     p = commands.add_parser("clone")
     p.add_argument("demonstrator", choices=["rbs", "fls", "dijkstra", "expert"])
     p.add_argument("out")
