@@ -7,7 +7,7 @@
                                                 [--rollout-seed 101500] [--keep all|hard] [--action-weights 1,1,1]
     python benchmarks/validation_study.py prior GPT_CHECKPOINT [GPT_CHECKPOINT ...] [--episodes 200]
     python benchmarks/validation_study.py baseline {rbs,fls,dijkstra,expert} [--episodes 200]
-    python benchmarks/validation_study.py collisions MODEL.zip [MODEL.zip ...] [--episodes 300]
+    python benchmarks/validation_study.py collisions MODEL.zip [MODEL.zip ...] [--episodes 300] [--seeds FILE]
 
 Overrides come before the options (``argparse`` ends the positional list at the first option).
 
@@ -38,7 +38,7 @@ ensemble (the action with the largest mean of the GPTs' action probabilities).
 ``baseline``: a classical decision-maker (or SUMO's driver) on validation seeds, for comparison with ``prior``.
 
 ``collisions``: each DQN model's outcomes on validation seeds, and whom they collide with, by the other vehicle's
-arm and manoeuvre.
+arm and manoeuvre; ``--seeds`` replays the seeds of a file instead (e.g. ``train``'s hard TRS seeds).
 """
 
 from __future__ import annotations
@@ -272,11 +272,13 @@ def collisions(args: argparse.Namespace) -> None:
         return "major road (east / west)"
 
     found, episodes = collections.Counter(), 0
+    seeds = [int(line) for line in Path(args.seeds).read_text().split()] if args.seeds else \
+        range(VALIDATION_SEEDS.start, VALIDATION_SEEDS.start + args.episodes)
     for path in args.models:
         model = load_dqn(path, device="cpu")
         env = gym.make(ENV_ID)
         outcomes: collections.Counter[str] = collections.Counter()
-        for seed in range(VALIDATION_SEEDS.start, VALIDATION_SEEDS.start + args.episodes):
+        for seed in seeds:
             obs, info = env.reset(seed=seed)
             episodes += 1
             done = False
@@ -330,6 +332,7 @@ def main() -> None:
     p = commands.add_parser("collisions")
     p.add_argument("models", nargs="+")
     p.add_argument("--episodes", type=int, default=300)
+    p.add_argument("--seeds", default=None)
     args = parser.parse_args()
     {"train": train, "clone": clone, "refit": refit, "prior": prior, "baseline": baseline,
      "collisions": collisions}[args.command](args)
