@@ -1,4 +1,4 @@
-"""Recipe exploration on validation seeds only (never TES): what docs/results.md's "After the paper run" reports.
+"""Recipe exploration on validation seeds only (never TES): docs/results.md, "How the recipe got here".
 
     python benchmarks/validation_study.py train NAME VARIANT SEED [section.key=value ...] [--gpt DIR]
                                                 [--demos-in-replay DIR] [--hard-seeds FILE --hard-fraction 0.5]
@@ -88,6 +88,8 @@ def train(args: argparse.Namespace) -> None:
         if not hard or any(seed not in TRAIN_SEEDS for seed in hard):
             raise SystemExit(f"--hard-seeds {args.hard_seeds}: expected TRS seeds (0..699,999), one per line")
         fraction = args.hard_fraction
+        if not 0.0 <= fraction <= 1.0:
+            raise SystemExit(f"--hard-fraction {fraction}: expected a fraction in [0, 1]")
 
         class HardScenariosToo(TrainingScenarios):
             """TRS episodes, ``fraction`` of them from the hard seeds."""
@@ -140,6 +142,8 @@ def clone(args: argparse.Namespace) -> None:
 
 
 def refit(args: argparse.Namespace) -> None:
+    if args.keep == "hard" and not args.rollouts:
+        raise SystemExit("--keep hard picks among the extra round's episodes: give --rollouts N too")
     import dataclasses
 
     import torch
@@ -237,6 +241,8 @@ def prior(args: argparse.Namespace) -> None:
     from sb3_gpt import ClonedPolicy, load_checkpoint
 
     loaded = [load_checkpoint(path) for path in args.checkpoints]
+    if len(loaded) > 1 and any(model.config.context_length != 1 for model, _ in loaded):
+        raise SystemExit("an ensemble of checkpoints takes GPTs with context_length 1 only")
     policy = ClonedPolicy(loaded[0][0]) if len(loaded) == 1 else Ensemble([model for model, _ in loaded])
     seeds = range(VALIDATION_SEEDS.start, VALIDATION_SEEDS.start + args.episodes)
     records = evaluate_decision_maker(policy, None, seeds, progress=False)
