@@ -142,8 +142,6 @@ def clone(args: argparse.Namespace) -> None:
 
 
 def refit(args: argparse.Namespace) -> None:
-    if args.keep == "hard" and not args.rollouts:
-        raise SystemExit("--keep hard picks among the extra round's episodes: give --rollouts N too")
     import dataclasses
 
     import torch
@@ -154,6 +152,8 @@ def refit(args: argparse.Namespace) -> None:
     from intersection_gym.reproduce.preset import load_preset
     from sb3_gpt import pretrain, read_checkpoint_config, save_checkpoint
 
+    if args.keep == "hard" and not args.rollouts:
+        raise SystemExit("--keep hard picks among the extra round's episodes: give --rollouts N too")
     torch.set_num_threads(1)  # as the reproduction pretrains
     source = read_checkpoint_config(args.checkpoint)
     metadata, paper = source["metadata"], load_preset("paper").pretrain
