@@ -4,8 +4,18 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
 import intersection_gym  # noqa: F401 - registers the env
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _sb3_logs_in_pytest_tmp(tmp_path_factory):
+    """SB3's ``learn()`` without a logger of its own makes an empty tempdir/SB3-<time> folder per call; the tests'
+    DQNs make theirs in pytest's temporary folder instead of the machine's."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("SB3_LOGDIR", str(tmp_path_factory.mktemp("sb3_logs")))
+        yield
 
 
 def run_episode(env: gym.Env, action: int | None = None, seed: int = 0, policy=None):

@@ -7,7 +7,8 @@ evaluates the greedy policy on the same validation seeds every ``train.eval_ever
 
 Layout: a finished run is ``runs/<variant>_seed<k>/``: ``model.zip`` (the policy the evaluation uses: with
 ``evaluate.model = "best"``, the one with the best validation success, earliest of ties; with ``"last"`` the final
-one), ``last_model.zip``, ``best_model_<step>.zip`` and ``result.json``. While it trains it
+one), ``last_model.zip``, ``best_model_<step>.zip``, ``result.json`` and SB3's training log ``progress.csv``
+(loss, exploration rate, episode statistics; a resumed run starts ``progress_from_step<N>.csv``). While it trains it
 lives in ``runs/.<variant>_seed<k>.partial/``, checkpointed (model + replay buffer + curves) every
 ``train.checkpoint_every`` steps; a run started again with the same folder resumes from the last complete
 checkpoint. It is renamed to its final name only when done, so a finished-looking run is always complete.
@@ -29,6 +30,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3 import DQN
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.logger import CSVOutputFormat, Logger
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
@@ -92,6 +94,7 @@ def train_run(preset: Preset, runs_dir: Path, checkpoint: Path, variant: str, se
                                                "resumed_at": resumed_at, "seconds": seconds_before + elapsed()})
     resumed_at: list[int] = []
     seconds_before, started = 0.0, time.perf_counter()
+    sb3_log: Logger | None = None
 
     def elapsed() -> float:
         return time.perf_counter() - started
@@ -112,6 +115,10 @@ def train_run(preset: Preset, runs_dir: Path, checkpoint: Path, variant: str, se
             model.set_random_seed(seed + model.num_timesteps)  # a fresh, reproducible draw after the resume
         if algorithm is DQfD:  # demonstrations are not saved with the model: attach them (again, after a resume)
             model.set_demonstrations(*demonstration_pairs(checkpoint, preset.pretrain.context_length))
+        # SB3's own logger would make an empty tempdir/SB3-<time> folder per run; log to the run's folder instead
+        log_file = "progress.csv" if loaded is None else f"progress_from_step{model.num_timesteps}.csv"
+        sb3_log = Logger(folder=str(partial), output_formats=[CSVOutputFormat(str(partial / log_file))])
+        model.set_logger(sb3_log)
         callbacks = [evaluations, outcomes, saver]
         if progress is not None:
             callbacks.append(_ProgressMessages(progress, name, train_cfg.n_envs))
@@ -124,6 +131,8 @@ def train_run(preset: Preset, runs_dir: Path, checkpoint: Path, variant: str, se
     finally:
         env.close()
         eval_env.close()
+        if sb3_log is not None:
+            sb3_log.close()
     steps = np.asarray(evaluations.evaluations_timesteps)
     result = {
         "variant": variant, "seed": seed, "steps": int(model.num_timesteps), "train_seconds": seconds,

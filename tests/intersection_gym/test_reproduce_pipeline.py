@@ -8,6 +8,7 @@ import random
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import zipfile
 
@@ -92,8 +93,12 @@ def test_finished_stages_are_reused_and_a_different_preset_is_refused(quick_run)
         reproduce(load_preset("quick", ["train.steps=1600"]), quick_run, progress=False)
 
 
-def test_a_run_killed_mid_training_resumes_from_its_checkpoint(tmp_path):
+def test_a_run_killed_mid_training_resumes_from_its_checkpoint(tmp_path, monkeypatch):
     out = tmp_path / "killed"
+    scratch = tmp_path / "tmpdir"  # the temp folder of this run and its workers: SB3 would leave SB3-<time> here
+    scratch.mkdir()
+    monkeypatch.setenv("TMPDIR", str(scratch))
+    monkeypatch.setattr(tempfile, "tempdir", None)
     command = [sys.executable, "-m", "intersection_gym.reproduce", "--preset", "quick", "--out", str(out),
                "--no-progress", *(f"--set={o}" for o in TINY)]
     process = subprocess.Popen(command, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -118,6 +123,14 @@ def test_a_run_killed_mid_training_resumes_from_its_checkpoint(tmp_path):
     assert (out / "gpt" / "config.json").stat().st_mtime_ns == gpt_time
     assert not (out / "runs" / ".drl_gpt_seed0.partial").exists()
     assert (out / "report" / "report.md").is_file()
+    # SB3's training log: the first segment and the resumed one, each with the DQN's loss; no stray temp folders
+    logs = sorted(p.name for p in (out / "runs" / "drl_gpt_seed0").glob("progress*.csv"))
+    assert logs == ["progress.csv", f"progress_from_step{result['resumed_at'][0]}.csv"]
+    with open(out / "runs" / "drl_gpt_seed0" / logs[1], newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert rows and all(float(r["time/total_timesteps"]) > result["resumed_at"][0] for r in rows)
+    assert "train/loss" in rows[-1]
+    assert not list(scratch.glob("SB3-*"))
 
 
 def test_training_on_two_simulator_processes(tmp_path):
