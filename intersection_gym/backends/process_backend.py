@@ -7,7 +7,8 @@ died raises :class:`BackendError` too.
 
 Recovery: ``reset`` starts a new worker when the old one is dead (killed, crashed) or when an earlier call never
 got its reply (interrupted, e.g. by ``KeyboardInterrupt``: the late reply would otherwise answer the next call).
-Each worker's temporary files live in a directory this side creates and removes, so a killed worker leaves none.
+Each worker's temporary files live in a directory this side creates and removes, so a killed worker leaves none;
+a backend garbage-collected without ``close()`` ends its worker and removes the directory too.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import multiprocessing as mp
 import shutil
 import tempfile
 import traceback
+import weakref
 from typing import Any
 
 from intersection_gym.backends.base import Backend, BackendError
@@ -45,6 +47,17 @@ def _serve(connection: Any, backend_class: type[Backend], config: IntersectionCo
         if backend is not None:
             backend.close()
         shutil.rmtree(tmpdir, ignore_errors=True)
+
+
+def _stop_worker(process: mp.process.BaseProcess, connection: Any, tmpdir: str) -> None:
+    """End a worker (it exits by itself after ``close`` or at the end of the pipe) and remove its files."""
+    connection.close()
+    process.join(timeout=5)
+    if process.is_alive():
+        process.kill()
+        process.join()
+    process.close()  # its sentinel file descriptor
+    shutil.rmtree(tmpdir, ignore_errors=True)
 
 
 class ProcessBackend(Backend):
@@ -96,6 +109,8 @@ class ProcessBackend(Backend):
         self._process.start()
         self._pid = self._process.pid
         child.close()
+        # on _stop(), or when this backend is garbage-collected without close(): not keeping it alive
+        self._stop_this_worker = weakref.finalize(self, _stop_worker, self._process, self._connection, self._tmpdir)
         self._in_flight: str | None = "start"
         try:
             self.geometry = self._receive("start")
@@ -104,17 +119,11 @@ class ProcessBackend(Backend):
             raise
 
     def _stop(self) -> None:
-        """End the worker (it exits by itself after ``close`` or at the end of the pipe) and remove its files."""
+        """End the worker and remove its files (see :func:`_stop_worker`)."""
         if self._process is None:
             return
-        self._connection.close()
-        self._process.join(timeout=5)
-        if self._process.is_alive():
-            self._process.kill()
-            self._process.join()
-        self._process.close()  # its sentinel file descriptor
+        self._stop_this_worker()
         self._process = None
-        shutil.rmtree(self._tmpdir, ignore_errors=True)
 
     def _receive(self, method: str) -> Any:
         try:

@@ -2,7 +2,9 @@
 
 ``libsumo`` holds ONE simulation per process: a second ``start`` silently replaces the first. This module
 therefore keeps a process-wide claim; constructing a second live :class:`SumoBackend` in the same process raises
-:class:`LibsumoInUseError` (the env then falls back to a worker process, see ``simulation.isolation``).
+:class:`LibsumoInUseError` (the env then falls back to a worker process, see ``simulation.isolation``). A backend
+that is garbage-collected without ``close()`` (an env dropped in a notebook) releases the claim and its files as
+``close()`` would.
 
 Per episode: ``load()`` the network and route file with the episode's seed (milliseconds, unlike a fresh
 ``start``), run ``traffic.warmup`` seconds of background traffic, insert the ego at the start of the south arm,
@@ -16,6 +18,7 @@ import math
 import os
 import shutil
 import tempfile
+import weakref
 from importlib import resources
 from pathlib import Path
 from xml.etree import ElementTree
@@ -42,11 +45,30 @@ _EVENTS = [libsumo.VAR_DEPARTED_VEHICLES_IDS, libsumo.VAR_ARRIVED_VEHICLES_IDS, 
 # conflict is logged SUMO returns "" (reported as inf for TTC/PET, 0 for DRAC).
 _SSM_MEASURES = {"minTTC": math.inf, "maxDRAC": 0.0, "minPET": math.inf}
 
-_claim: tuple[int, int] | None = None  # (pid, id(backend)) of the backend that owns this process's libsumo
+_claim: tuple[int, int] | None = None  # (pid, id(session)) of the backend that owns this process's libsumo
 
 
 class LibsumoInUseError(BackendError):
     """This process's single libsumo simulation already belongs to another live env."""
+
+
+class _Session:
+    """What a :class:`SumoBackend` holds outside Python: the libsumo simulation, the claim, the working folder.
+    Kept apart from the backend so that a finaliser can release it without keeping the backend alive."""
+
+    def __init__(self, workdir: Path) -> None:
+        self.workdir, self.started, self.claim = workdir, False, (os.getpid(), id(self))
+
+    def release(self) -> None:
+        global _claim
+        try:
+            if self.started and self.claim[0] == os.getpid():  # a forked child must not close its parent's
+                self.started = False
+                libsumo.close()
+        finally:  # the claim and the files go even if libsumo fails to close
+            if _claim == self.claim:
+                _claim = None
+            shutil.rmtree(self.workdir, ignore_errors=True)
 
 
 def network_path(junction_type: str) -> Path:
@@ -83,11 +105,12 @@ class SumoBackend(Backend):
                 "libsumo runs one simulation per process and another SUMO-backed env in this process holds it; "
                 "close that env first, or create this one with simulation.isolation='subprocess' (or 'auto')"
             )
-        _claim = (os.getpid(), id(self))
-        self._workdir = Path(tempfile.mkdtemp(prefix="intersection_gym_sumo_"))
+        self._session = _Session(Path(tempfile.mkdtemp(prefix="intersection_gym_sumo_")))
+        _claim = self._session.claim
+        self._release = weakref.finalize(self, self._session.release)  # close() or garbage collection, once
+        self._workdir = self._session.workdir
         self._routes_file = self._workdir / "scenario.rou.xml"
         self._routes_for: dict | None = None
-        self._started = False
         self.config = config
         self.geometry = network_geometry(config.scenario.junction_type)
         self._route = "straight"
@@ -130,15 +153,7 @@ class SumoBackend(Backend):
         return self._snapshot(crashed=crashed, arrived=arrived, collision_with=other)
 
     def close(self) -> None:
-        global _claim
-        try:
-            if self._started:
-                self._started = False
-                libsumo.close()
-        finally:  # the claim and the files go even if libsumo fails to close
-            if _claim == (os.getpid(), id(self)):
-                _claim = None
-            shutil.rmtree(self._workdir, ignore_errors=True)
+        self._release()
 
     # -- internals --------------------------------------------------------------------------------------------
     def _load(self, seed: int) -> None:
@@ -158,11 +173,11 @@ class SumoBackend(Backend):
             args += ["--device.ssm.explicit", EGO_ID, "--device.ssm.measures", "TTC DRAC PET",
                      "--device.ssm.file", str(self._workdir / "ssm.xml")]
         try:
-            if self._started:
+            if self._session.started:
                 libsumo.load(args)
             else:
                 libsumo.start(["sumo", *args])
-                self._started = True
+                self._session.started = True
         except libsumo.TraCIException as error:
             raise BackendError(f"SUMO could not load the scenario (seed={seed}): {error}") from error
 

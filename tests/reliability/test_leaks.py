@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 import subprocess
 import sys
@@ -67,6 +68,27 @@ def test_close_is_safe_in_any_state(private_tmp):
     highway = gym.make("UnsignalisedIntersection-v0", backend="highway")
     highway.close()
     highway.close()
+    assert list(private_tmp.iterdir()) == []
+
+
+def test_an_env_dropped_without_close_releases_libsumo_its_worker_and_its_files(private_tmp):
+    """A notebook cell that re-runs ``env = gym.make(...)``: the old env is garbage, never closed."""
+    for _ in range(2):
+        env = gym.make("UnsignalisedIntersection-v0", isolation="in_process")
+        env.reset(seed=0)
+        env.step(1)
+        del env
+        gc.collect()  # the env's wrappers may hold reference cycles
+    assert list(private_tmp.iterdir()) == []  # the in-process simulation's working folder went with it
+    env = gym.make("UnsignalisedIntersection-v0", isolation="subprocess")
+    env.reset(seed=0)
+    worker = env.unwrapped._backend._process.pid
+    del env
+    gc.collect()
+    deadline = time.monotonic() + 10
+    while process_exists(worker) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not process_exists(worker)
     assert list(private_tmp.iterdir()) == []
 
 
