@@ -14,10 +14,13 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import numbers
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
+
+import numpy as np
 
 ROUTES = ("left", "straight", "right")
 ARMS = ("north", "east", "south", "west")
@@ -44,7 +47,7 @@ class ScenarioConfig:
     ego_route: str = _opt("random", "the ego's manoeuvre, entering from the south arm; `random` draws one per "
                           "episode from the env's seeded RNG", choices=(*ROUTES, "random"))
     time_limit: float = _opt(60.0, "simulated seconds from the ego's insertion before the episode is truncated",
-                             low=0.0, low_open=True)
+                             low=0.0, low_open=True, high=3600.0)
     exit_length: float = _opt(30.0, "metres the ego drives on its exit arm before it counts as arrived",
                               low=1.0, high=90.0)
 
@@ -52,11 +55,12 @@ class ScenarioConfig:
 @dataclass
 class TrafficConfig:
     vehicles_per_hour: Any = _opt(200.0, "background demand per approach arm: one number for every arm or a "
-                                  "mapping arm -> vehicles/hour (arms north, east, south, west)", low=0.0,
-                                  high=3600.0)
+                                  "mapping arm -> vehicles/hour (arms north, east, south, west; an arm not named "
+                                  "gets 0: a mapping replaces the whole demand)", low=0.0, high=3600.0)
     turning: dict = _opt({"left": 0.25, "straight": 0.5, "right": 0.25},
                          "share of background vehicles per manoeuvre (normalised to sum 1)")
-    warmup: float = _opt(20.0, "simulated seconds of background traffic before the ego is inserted", low=0.0)
+    warmup: float = _opt(20.0, "simulated seconds of background traffic before the ego is inserted", low=0.0,
+                         high=3600.0)
     max_speed: float = _opt(13.89, "background vehicles' maximum speed (m/s); the road limit is 13.89",
                             low=0.0, low_open=True)
     accel: float = _opt(2.6, "background drivers' maximum acceleration (m/s^2)", low=0.0, low_open=True)
@@ -134,6 +138,7 @@ HIGHWAY_BACKEND_REQUIRES: dict[str, tuple[Any, str]] = {
     "scenario.junction_type": ("priority", "highway-env's intersection is a priority junction, east-west major"),
     "simulation.ssm": (False, "the surrogate safety measures come from SUMO's SSM device"),
     "simulation.isolation": ("auto", "highway-env runs in this process; isolation is about libsumo"),
+    "ego.emergency_decel": (9.0, "SUMO's emergencyDecel of the ego's driver; highway-env's IDM has no such limit"),
     **{f"traffic.{f.name}": (f.default, "a SUMO driver-model parameter; highway-env's vehicles use its "
                                         "intersection IDM") for f in dataclasses.fields(TrafficConfig)
        if f.name in _SUMO_DRIVER_KEYS},
@@ -155,6 +160,9 @@ def _field_owner() -> dict[str, str]:
 
 
 _FIELD_OWNER = _field_owner()
+# field names in several sections -> those sections (such a key needs its section)
+_SHARED_FIELDS = {f.name: [name for name, c in SECTIONS.items() if f.name in {g.name for g in dataclasses.fields(c)}]
+                  for cls in SECTIONS.values() for f in dataclasses.fields(cls) if f.name not in _FIELD_OWNER}
 
 
 def _unknown(key: str, allowed: list[str], where: str) -> ConfigError:
@@ -168,9 +176,11 @@ _MAX_FLOAT = sys.float_info.max
 
 def _check_number(key: str, value: Any, meta: Mapping[str, Any], integer: bool) -> float | int:
     kind = "an integer" if integer else "a number"
-    ok_type = isinstance(value, int) if integer else isinstance(value, (int, float))
-    if isinstance(value, bool) or not ok_type:
+    # numbers.Integral / Real take numpy's scalars too (a sweep over np.arange); bools are not numbers here
+    ok_type = isinstance(value, numbers.Integral) if integer else isinstance(value, numbers.Real)
+    if isinstance(value, (bool, np.bool_)) or not ok_type:
         raise ConfigError(f"{key} = {value!r} has type {type(value).__name__}; expected {kind}")
+    value = int(value) if isinstance(value, numbers.Integral) else float(value)
     if isinstance(value, float) and not math.isfinite(value):  # (ints are finite, and may exceed any float)
         raise ConfigError(f"{key} = {value!r} is not finite; expected {kind}")
     if not integer and abs(value) > _MAX_FLOAT:
@@ -192,13 +202,15 @@ def _check_value(key: str, f: dataclasses.Field, value: Any) -> Any:
     meta = f.metadata
     default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
     if meta.get("choices") is not None:
-        if value not in meta["choices"]:
+        # the choice itself is stored: a numpy string becomes a str, and an array of one string is refused
+        matches = [choice for choice in meta["choices"] if isinstance(value, type(choice)) and value == choice]
+        if not matches:
             raise ConfigError(f"{key} = {value!r} is not allowed; expected one of {list(meta['choices'])}")
-        return value
+        return matches[0]
     if isinstance(default, bool):
-        if not isinstance(value, bool):
+        if not isinstance(value, (bool, np.bool_)):
             raise ConfigError(f"{key} = {value!r} has type {type(value).__name__}; expected true or false")
-        return value
+        return bool(value)
     if isinstance(default, int):
         return _check_number(key, value, meta, integer=True)
     if isinstance(default, float) and not (key in _PER_ARM_FIELDS and isinstance(value, Mapping)):
@@ -233,7 +245,7 @@ class IntersectionConfig:
     @classmethod
     def from_dict(cls, overrides: Mapping[str, Any] | None = None) -> IntersectionConfig:
         """The default config updated with ``overrides`` (see :meth:`updated`)."""
-        return cls().updated(overrides or {})
+        return cls().updated({} if overrides is None else overrides)
 
     def updated(self, overrides: Mapping[str, Any]) -> IntersectionConfig:
         """A new validated config: ``overrides`` maps a section name to a mapping of its fields, or a field name
@@ -254,6 +266,10 @@ class IntersectionConfig:
                     merged[key][name] = item
             elif key in _FIELD_OWNER:
                 merged[_FIELD_OWNER[key]][key] = value
+            elif key in _SHARED_FIELDS:
+                owners = _SHARED_FIELDS[key]
+                raise ConfigError(f"config key {key!r} is a field of sections {owners}: give it with its section, "
+                                  f"e.g. {{{owners[0]!r}: {{{key!r}: {value!r}}}}}")
             else:
                 raise _unknown(str(key), [*SECTIONS, *_FIELD_OWNER], "")
         return IntersectionConfig(**{name: SECTIONS[name](**fields) for name, fields in merged.items()})

@@ -208,11 +208,14 @@ class UnsignalisedIntersectionEnv(gym.Env):
         return self._observation(), info
 
     def step(self, action):
+        if self._backend is None:
+            raise RuntimeError("step() called on a closed env; create a new one")
         if self._done:
             raise RuntimeError("step() called after the episode ended (or before reset()); call reset() first")
         # the common case (a Python or numpy integer in range) without Discrete.contains' conversions
         in_range = isinstance(action, (int, np.integer)) and 0 <= action < self.action_space.n
-        if not (in_range or self.action_space.contains(action)):
+        is_bool = isinstance(action, (bool, np.bool_)) or getattr(action, "dtype", None) == np.bool_
+        if is_bool or not (in_range or self.action_space.contains(action)):  # True is an int to Python, not an action
             raise ValueError(f"action = {action!r} is invalid; expected an integer in [0, {self.action_space.n - 1}] "
                              f"({', '.join(f'{i}={a:+.1f} m/s^2' for i, a in enumerate(self._accelerations))})")
         config = self._episode_config
@@ -247,6 +250,8 @@ class UnsignalisedIntersectionEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without render_mode; create the env with render_mode='rgb_array'")
             return None
+        if self._backend is None:
+            raise RuntimeError("render() called on a closed env; create a new one")
         if self._snapshot is None:
             raise RuntimeError("render() called before reset()")
         if self._renderer is None:

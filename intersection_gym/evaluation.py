@@ -38,7 +38,7 @@ import intersection_gym  # noqa: F401  (registers the env)
 from intersection_gym import ENV_ID
 from intersection_gym.actions import KEEP
 from intersection_gym.atomic_files import json_safe, write_text
-from intersection_gym.config import IntersectionConfig
+from intersection_gym.config import ConfigError, IntersectionConfig
 from intersection_gym.scenario_seeds import TEST_SEEDS, TRAIN_SEEDS, TUNING_SEEDS  # noqa: F401  (re-exported)
 
 OUTCOMES = ("success", "collision", "timeout")
@@ -218,6 +218,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be at least 1")
+    if args.first_seed < 0:
+        parser.error(f"--first-seed {args.first_seed}: expected a seed >= 0")
     overrides: dict[str, dict[str, Any]] = {}
     if args.junction_type:
         overrides.setdefault("scenario", {})["junction_type"] = args.junction_type
@@ -225,7 +227,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         overrides.setdefault("scenario", {})["ego_route"] = args.ego_route
     if args.vehicles_per_hour is not None:
         overrides.setdefault("traffic", {})["vehicles_per_hour"] = args.vehicles_per_hour
-    base = IntersectionConfig.from_dict(overrides)
+    try:
+        base = IntersectionConfig.from_dict(overrides)
+    except ConfigError as error:
+        parser.error(str(error))
     seeds = range(args.first_seed, args.first_seed + args.episodes)
     records, summaries = {}, {}
     for method in args.methods:

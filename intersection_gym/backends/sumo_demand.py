@@ -53,11 +53,18 @@ def routes_xml(config: IntersectionConfig) -> str:
                 continue
             lines.append(
                 f'  <flow id="{arm}_{manoeuvre}" type="{BACKGROUND_TYPE}" begin="0" end="1e9" '
-                f'probability="{probability:.6f}" from="{arm}_in" to="{exit_arm(arm, manoeuvre)}_out" '
+                f'probability="{_probability_text(probability)}" from="{arm}_in" to="{exit_arm(arm, manoeuvre)}_out" '
                 f'departLane="first" departSpeed="max" departPos="base"/>'
             )
     lines.append("</routes>")
     return "\n".join(lines) + "\n"
+
+
+def _probability_text(probability: float) -> str:
+    """Six decimals, as every recorded run's route files had them; below 0.001 (under 3.6 vehicles/hour) six
+    significant digits instead, since six decimals would round a small demand far off or to zero, which SUMO
+    refuses ("Invalid repetition probability")."""
+    return f"{probability:.6f}" if probability >= 1e-3 else f"{probability:.6g}"
 
 
 def write_routes(config: IntersectionConfig, path: Path) -> None:

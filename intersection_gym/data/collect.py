@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from intersection_gym.config import ConfigError
 from intersection_gym.data.expert import TEST_SEED_START, TRAIN_SEEDS, collect
 
 
@@ -36,6 +37,8 @@ def parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
         section, dot, name = key.partition(".")
         if dot:
             overrides.setdefault(section, {})[name] = value
+        elif isinstance(value, dict) and isinstance(overrides.get(key), dict):
+            overrides[key] = {**overrides[key], **value}  # --set traffic.x=1 --set 'traffic={"y": 2}' keeps x
         else:
             overrides[key] = value
     return overrides
@@ -62,14 +65,21 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help=f"allow seeds outside TRS, e.g. >= {TEST_SEED_START} (the evaluation's test scenarios)")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
-
-    config = json.loads(args.config.read_text()) if args.config else None
+    if args.first_seed < 0:
+        parser.error(f"--first-seed {args.first_seed}: expected a seed >= 0")
+    try:
+        config = json.loads(args.config.read_text()) if args.config else None
+    except (OSError, json.JSONDecodeError) as error:
+        parser.error(f"--config {args.config}: {error}")
     command = "python -m intersection_gym.data.collect " + shlex.join(list(sys.argv[1:] if argv is None else argv))
-    report = collect(args.episodes, args.out, first_seed=args.first_seed, keep_failures=args.keep_failures,
-                     config=config, overrides=parse_overrides(args.overrides), max_seeds=args.max_seeds,
-                     allow_test_seeds=args.allow_test_seeds, replay_episodes=args.replay,
-                     progress=not args.no_progress, overwrite=args.overwrite, dataset_id=args.dataset_id,
-                     split_seed=args.split_seed, command=command)
+    try:
+        report = collect(args.episodes, args.out, first_seed=args.first_seed, keep_failures=args.keep_failures,
+                         config=config, overrides=parse_overrides(args.overrides), max_seeds=args.max_seeds,
+                         allow_test_seeds=args.allow_test_seeds, replay_episodes=args.replay,
+                         progress=not args.no_progress, overwrite=args.overwrite, dataset_id=args.dataset_id,
+                         split_seed=args.split_seed, command=command)
+    except ConfigError as error:  # a bad --set / --config value: a usage error, not a traceback
+        parser.error(str(error))
     print(format_report(report.to_dict()))
     return 0
 

@@ -250,7 +250,7 @@ def read_metadata(path: str | os.PathLike) -> dict[str, Any]:
 def episode_metadata(path: str | os.PathLike, indices: Sequence[int] | None = None) -> list[dict[str, Any]]:
     """Per-episode attributes (``group``, ``seed`` and what the writer added), as plain Python values."""
     storage = load_dataset(path).storage
-    indices = range(storage.total_episodes) if indices is None else indices
+    indices = range(storage.total_episodes) if indices is None else _checked_indices(indices, storage.total_episodes)
     with _reading(storage.data_path / "main_data.hdf5"):
         return [{k: _plain(v) for k, v in m.items()} for m in storage.get_episode_metadata(indices)]
 
@@ -262,7 +262,8 @@ def load_episodes(path: str | os.PathLike, indices: Sequence[int] | None = None)
     :raises DatasetError: naming ``main_data.hdf5`` and the episode, if one cannot be read or does not fit
     """
     dataset = load_dataset(path)
-    indices = list(range(dataset.total_episodes) if indices is None else indices)
+    indices = list(range(dataset.total_episodes)) if indices is None else _checked_indices(indices,
+                                                                                          dataset.total_episodes)
     file = dataset.storage.data_path / "main_data.hdf5"
     with _reading(file):
         episodes = list(dataset.iterate_episodes(indices))
@@ -284,6 +285,18 @@ def load_split(path: str | os.PathLike, split: str) -> list:
 
 
 # -- internals ------------------------------------------------------------------------------------------------
+def _checked_indices(indices: Sequence[int], total: int) -> list[int]:
+    """``indices`` as a list of ints, each in ``[0, total)``; otherwise a ValueError naming the bad one (Minari
+    would report a missing HDF5 group, which reads like a corrupt file)."""
+    checked = []
+    for index in indices:
+        if isinstance(index, (bool, np.bool_)) or not isinstance(index, (int, np.integer)) or not 0 <= index < total:
+            raise ValueError(f"episode index {index!r} is invalid; expected an integer in [0, {total - 1}] "
+                             f"(the dataset holds {total} episodes)")
+        checked.append(int(index))
+    return checked
+
+
 def _check_episode(episode: Episode, i: int, observation_space: gym.spaces.Box,
                    action_space: gym.spaces.Discrete) -> None:
     obs = np.asarray(episode.observations)

@@ -46,6 +46,7 @@ from intersection_gym.data.dataset import Episode, write_dataset
 from intersection_gym.data.trajectories import (
     FRAME_PERIOD,
     as_config,
+    check_conversion_arguments,
     check_finite,
     estimate_junction,
     file_digest,
@@ -187,6 +188,9 @@ def convert(
     if not scenario.startswith(UNSIGNALISED_PREFIX) and not allow_any_scenario:
         raise ValueError(f"scenario = {scenario!r} is not one of INTERACTION's unsignalised intersections "
                          f"({UNSIGNALISED_PREFIX}*); pass allow_any_scenario=True to convert it anyway")
+    check_conversion_arguments(junction_centre=junction_centre, junction_half_size=junction_half_size,
+                               junction_rotation_deg=junction_rotation_deg, max_distance=max_distance,
+                               sigma_speed=sigma_speed)
     config = as_config(config)
     files = _vehicle_files(paths)
     episodes: list[Episode] = []
@@ -244,10 +248,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--overwrite", action="store_true")
     args = parser.parse_args(argv)
-    result = convert(args.files, args.scenario, out=args.out, config=parse_overrides(args.overrides),
-                     junction_centre=args.centre, junction_half_size=args.half_size,
-                     junction_rotation_deg=args.rotation_deg, pedestrians=not args.no_pedestrians,
-                     group_by=args.group_by, overwrite=args.overwrite)
+    try:  # what convert raises names a bad input (file, argument, --set value): a usage error, not a traceback
+        result = convert(args.files, args.scenario, out=args.out, config=parse_overrides(args.overrides),
+                         junction_centre=args.centre, junction_half_size=args.half_size,
+                         junction_rotation_deg=args.rotation_deg, pedestrians=not args.no_pedestrians,
+                         group_by=args.group_by, overwrite=args.overwrite)
+    except (ValueError, FileNotFoundError, FileExistsError) as error:
+        parser.error(str(error))
     print(f"{result.path}: {len(result.episodes)} episodes; ego tracks {result.counts}")
     return 0
 

@@ -50,6 +50,7 @@ from intersection_gym.data.interaction import ConversionResult
 from intersection_gym.data.trajectories import (
     FRAME_PERIOD,
     as_config,
+    check_conversion_arguments,
     check_finite,
     estimate_junction,
     file_digest,
@@ -194,6 +195,9 @@ def convert(
     """
     import math
 
+    check_conversion_arguments(junction_centre=junction_centre, junction_half_size=junction_half_size,
+                               junction_rotation_deg=junction_rotation_deg, max_distance=max_distance,
+                               sigma_speed=sigma_speed, sigma_position=sigma_position)
     config = as_config(config)
     items = [paths] if isinstance(paths, (str, Path)) else list(paths)
     episodes: list[Episode] = []
@@ -269,10 +273,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--overwrite", action="store_true")
     args = parser.parse_args(argv)
-    result = convert(args.files, out=args.out, location=args.location, int_id=args.int_id,
-                     config=parse_overrides(args.overrides), junction_centre=args.centre,
-                     junction_half_size=args.half_size, junction_rotation_deg=args.rotation_deg,
-                     group_by=args.group_by, overwrite=args.overwrite)
+    try:  # what convert raises names a bad input (file, argument, --set value): a usage error, not a traceback
+        result = convert(args.files, out=args.out, location=args.location, int_id=args.int_id,
+                         config=parse_overrides(args.overrides), junction_centre=args.centre,
+                         junction_half_size=args.half_size, junction_rotation_deg=args.rotation_deg,
+                         group_by=args.group_by, overwrite=args.overwrite)
+    except (ValueError, FileNotFoundError, FileExistsError) as error:
+        parser.error(str(error))
     print(f"{result.path}: {len(result.episodes)} episodes; ego tracks {result.counts}")
     return 0
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -270,6 +271,37 @@ def _nearest_point_to_lines(points: np.ndarray, directions: np.ndarray) -> tuple
 
 
 # -- tracks -> episodes ---------------------------------------------------------------------------------------
+def check_conversion_arguments(*, junction_centre: Any = None, junction_half_size: Any = None,
+                               junction_rotation_deg: Any = None, max_distance: Any = None,
+                               **smoothing_sigmas: Any) -> None:
+    """Refuse a converter argument that is not a finite number in range, naming it (an inf or a negative size
+    would otherwise surface later as "no track crosses the junction" or a math domain error).
+
+    :param smoothing_sigmas: ``sigma_speed``, ``sigma_position``: finite, >= 0 (0: no smoothing).
+    """
+    def number(name: str, value: Any, low: float | None = None, *, strict: bool = True) -> None:
+        ok = isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_)) and math.isfinite(value)
+        if ok and low is not None:
+            ok = value > low if strict else value >= low
+        if not ok:
+            bound = "" if low is None else (f" > {low:g}" if strict else f" >= {low:g}")
+            raise ValueError(f"{name} = {value!r} is invalid; expected a finite number{bound}")
+
+    if junction_centre is not None:
+        if isinstance(junction_centre, (str, bytes)) or len(junction_centre) != 2:
+            raise ValueError(f"junction_centre = {junction_centre!r} is invalid; expected (x, y) in metres")
+        for axis, value in zip("xy", junction_centre):
+            number(f"junction_centre {axis}", value)
+    if junction_half_size is not None:
+        number("junction_half_size", junction_half_size, 0.0)
+    if junction_rotation_deg is not None:
+        number("junction_rotation_deg", junction_rotation_deg)
+    if max_distance is not None:
+        number("max_distance", max_distance, 0.0)
+    for name, value in smoothing_sigmas.items():
+        number(name, value, 0.0, strict=False)
+
+
 def as_config(config: IntersectionConfig | Mapping[str, Any] | None) -> IntersectionConfig:
     """The env config whose observation/action format the episodes follow (``observation.history_length`` 1)."""
     config = config if isinstance(config, IntersectionConfig) else IntersectionConfig.from_dict(config)

@@ -16,7 +16,7 @@ def env():
     env.close()
 
 
-@pytest.mark.parametrize("action", [3, -1, 1.0, "keep", None, np.array([1, 2])])
+@pytest.mark.parametrize("action", [3, -1, 1.0, "keep", None, np.array([1, 2]), True, np.bool_(False), np.array(True)])
 def test_invalid_actions_are_rejected_with_the_value(env, action):
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"action = .* is invalid; expected an integer in \[0, 2\]"):
@@ -44,6 +44,21 @@ def test_step_before_reset_raises():
             env.step(1)
     finally:
         env.close()
+
+
+def test_a_closed_env_says_so_on_step_reset_and_render():
+    env = UnsignalisedIntersectionEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    env.close()
+    for call in (lambda: env.step(1), lambda: env.reset(seed=0), env.render):
+        with pytest.raises(RuntimeError, match="called on a closed env; create a new one"):
+            call()
+
+
+def test_a_demand_too_small_for_six_decimals_still_loads(env):
+    """0.002 vehicles/hour is a SUMO flow probability of 1.4e-7 per second: written as 0.000000 SUMO refused it."""
+    _, info = env.reset(seed=1, options={"traffic": {"vehicles_per_hour": 0.002}})
+    assert info["nearest_gap"] == float("inf")
 
 
 def test_reset_options_change_one_episode_only(env):

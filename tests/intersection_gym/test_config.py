@@ -1,3 +1,6 @@
+import re
+
+import numpy as np
 import pytest
 
 from intersection_gym.config import ConfigError, IntersectionConfig, reference_table
@@ -49,12 +52,35 @@ def test_per_arm_demand_mapping_fills_missing_arms_with_zero():
         ({"decision_period": 0.25}, "simulation.decision_period = 0.25 is not a multiple of"),
         ({"ego": {"initial_speed": 20.0}}, "ego.initial_speed = 20.0 exceeds ego.max_speed"),
         ({"traffic": 3}, "config section 'traffic' = 3; expected a mapping"),
+        ({"max_speed": 10}, "config key 'max_speed' is a field of sections ['traffic', 'ego']: give it with"),
+        ({"ego_route": np.array(["left"])}, "scenario.ego_route = array(['left'], dtype='<U4') is not allowed"),
+        ({"warmup": 1e12}, "traffic.warmup = 1000000000000.0 is out of range; expected a number >= 0.0 and <= 3600.0"),
+        ({"vehicles": np.bool_(True)}, "observation.vehicles = np.True_ has type bool; expected an integer"),
+        ({"ssm": 1}, "simulation.ssm = 1 has type int; expected true or false"),
+        ({"backend": "highway", "ego": {"emergency_decel": 6.0}},
+         "ego.emergency_decel = 6.0 is not supported by simulation.backend = 'highway'"),
     ],
 )
 def test_invalid_values_name_key_value_and_allowed(overrides, message):
     with pytest.raises(ConfigError) as error:
         IntersectionConfig.from_dict(overrides)
     assert message in str(error.value)
+
+
+@pytest.mark.parametrize("overrides", [[], 0, "", False, ()])
+def test_a_config_that_is_not_a_mapping_is_refused_even_when_empty(overrides):
+    expected = f"config = {overrides!r} has type {type(overrides).__name__}; expected a mapping"
+    with pytest.raises(ConfigError, match=re.escape(expected)):
+        IntersectionConfig.from_dict(overrides)
+
+
+def test_numpy_scalars_are_accepted_and_stored_as_python_values():
+    config = IntersectionConfig.from_dict({"vehicles": np.int64(6), "time_limit": np.float32(10.0),
+                                           "ego_route": np.str_("left"), "ssm": np.bool_(True)})
+    values = (config.observation.vehicles, config.scenario.time_limit, config.scenario.ego_route, config.simulation.ssm)
+    assert values == (6, 10.0, "left", True)
+    assert [type(v) for v in values] == [int, float, str, bool]
+    assert IntersectionConfig.from_dict(config.to_dict()) == config
 
 
 def test_config_error_is_a_value_error():

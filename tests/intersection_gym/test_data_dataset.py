@@ -175,3 +175,13 @@ def test_a_relative_path_works(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     collect(3, "relative/demos", first_seed=0, progress=False)
     assert len(ds.load_split("relative/demos", "train")) + len(ds.load_split("relative/demos", "test")) == 3
+
+
+@pytest.mark.parametrize("indices", [[99], [-1], [0.5], ["0"], [True]])
+def test_a_bad_episode_index_is_named_not_blamed_on_the_file(tmp_path, indices):
+    path = write(tmp_path / "demos", make_episodes(4))
+    for read in (ds.load_episodes, ds.episode_metadata):
+        with pytest.raises(ValueError, match=rf"episode index {indices[0]!r} is invalid; expected an integer in "
+                                             r"\[0, 3\] \(the dataset holds 4 episodes\)"):
+            read(path, indices)
+    assert [m["seed"] for m in ds.episode_metadata(path, np.array([3, 1]))] == [3, 1]  # numpy indices are fine

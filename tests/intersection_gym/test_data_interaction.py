@@ -230,3 +230,22 @@ def test_empty_file_and_non_crossing_tracks_are_errors(tmp_path):
 def test_scenario_must_be_an_unsignalised_intersection(scenario_dir):
     with pytest.raises(ValueError, match="DR_USA_Intersection_"):
         interaction.convert(scenario_dir, "DR_DEU_Roundabout_OF")
+
+
+@pytest.mark.parametrize(("argument", "message"), [
+    ({"junction_half_size": -5.0}, "junction_half_size = -5.0 is invalid; expected a finite number > 0"),
+    ({"junction_half_size": float("nan")}, "junction_half_size = nan is invalid"),
+    ({"junction_centre": (float("nan"), 0.0)}, "junction_centre x = nan is invalid; expected a finite number"),
+    ({"junction_centre": (1.0,)}, r"junction_centre = \(1.0,\) is invalid; expected \(x, y\)"),
+    ({"junction_rotation_deg": float("inf")}, "junction_rotation_deg = inf is invalid"),
+    ({"max_distance": -1.0}, "max_distance = -1.0 is invalid; expected a finite number > 0"),
+    ({"max_distance": float("nan")}, "max_distance = nan is invalid"),
+    ({"sigma_speed": -1.0}, "sigma_speed = -1.0 is invalid; expected a finite number >= 0"),
+])
+def test_bad_converter_arguments_are_named(scenario_dir, argument, message):
+    with pytest.raises(ValueError, match=message):
+        interaction.convert(scenario_dir, "DR_USA_Intersection_TEST", **argument)
+    from intersection_gym.data import ngsim
+
+    with pytest.raises(ValueError, match=message):  # the NGSIM converter checks the same arguments the same way
+        ngsim.convert(scenario_dir / "no_such_file.csv", **argument)
