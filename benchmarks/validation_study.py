@@ -8,6 +8,7 @@
     python benchmarks/validation_study.py prior GPT_CHECKPOINT [GPT_CHECKPOINT ...] [--episodes 200]
     python benchmarks/validation_study.py baseline {rbs,fls,dijkstra,expert} [--episodes 200]
     python benchmarks/validation_study.py collisions MODEL.zip [MODEL.zip ...] [--episodes 300] [--seeds FILE]
+    python benchmarks/validation_study.py commit OFFSET [OFFSET ...]
 
 Overrides come before the options (``argparse`` ends the positional list at the first option).
 
@@ -39,6 +40,10 @@ ensemble (the action with the largest mean of the GPTs' action probabilities).
 
 ``collisions``: each DQN model's outcomes on validation seeds, and whom they collide with, by the other vehicle's
 arm and manoeuvre; ``--seeds`` replays the seeds of a file instead (e.g. ``train``'s hard TRS seeds).
+
+``commit``: for validation seeds 2,000,000 + OFFSET where RBS times out, whether a crossing existed: RBS decides
+for the first t decisions, then the ego accelerates to the end, for every t RBS's episode lasted; prints the t
+that arrive without contact (the other drivers, SUMO's, brake for an ego that takes their right of way).
 """
 
 from __future__ import annotations
@@ -302,6 +307,34 @@ def collisions(args: argparse.Namespace) -> None:
         print(f"  ego {route:8s} with {other}: {count}")
 
 
+def commit(args: argparse.Namespace) -> None:
+    from intersection_gym.actions import ACCELERATE
+    from intersection_gym.evaluation import make_decision_maker
+    from intersection_gym.reproduce.preset import load_preset
+
+    config = load_preset("paper").env_config()
+    env = gym.make(ENV_ID, config=config)
+    rbs = make_decision_maker("rbs", config)
+
+    def episode(seed: int, switch: float) -> tuple[str, int]:
+        observation, _ = env.reset(seed=seed)
+        for decision in range(1_000_000):
+            action = (int(rbs.predict(observation, episode_start=np.array([decision == 0]))[0])
+                      if decision < switch else ACCELERATE)
+            observation, _, terminated, truncated, info = env.step(action)
+            if terminated or truncated:
+                return info["episode_summary"]["outcome"], decision + 1
+        raise RuntimeError("unreachable: the env truncates at its time limit")
+
+    for offset in args.offsets:
+        seed = VALIDATION_SEEDS.start + offset
+        outcome, decisions = episode(seed, float("inf"))
+        arrive = [t for t in range(decisions) if episode(seed, t)[0] == "success"]
+        print(f"seed {seed}: RBS alone: {outcome} after {decisions} decisions; RBS for t decisions, then "
+              f"accelerating, arrives for {len(arrive)} of those t: {arrive}", flush=True)
+    env.close()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -339,9 +372,11 @@ def main() -> None:
     p.add_argument("models", nargs="+")
     p.add_argument("--episodes", type=int, default=300)
     p.add_argument("--seeds", default=None)
+    p = commands.add_parser("commit")
+    p.add_argument("offsets", nargs="+", type=int)
     args = parser.parse_args()
     {"train": train, "clone": clone, "refit": refit, "prior": prior, "baseline": baseline,
-     "collisions": collisions}[args.command](args)
+     "collisions": collisions, "commit": commit}[args.command](args)
 
 
 if __name__ == "__main__":
