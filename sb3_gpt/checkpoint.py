@@ -19,6 +19,7 @@ import math
 import os
 import shutil
 import uuid
+import warnings
 from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
@@ -90,8 +91,12 @@ def save_checkpoint(
         if directory.exists():
             old = directory.with_name(f".{directory.name}.old-{uuid.uuid4().hex}")
             os.replace(directory, old)
-            os.replace(tmp, directory)
-            shutil.rmtree(old)
+            try:
+                os.replace(tmp, directory)
+            except BaseException:  # also Ctrl-C between the two renames: put the old checkpoint back
+                os.replace(old, directory)
+                raise
+            shutil.rmtree(old, ignore_errors=True)  # the new checkpoint is in place; a leftover is only clutter
         else:
             os.replace(tmp, directory)
     finally:
@@ -144,7 +149,8 @@ def load_checkpoint(
 
     :param directory: the checkpoint directory
     :param observation_space: if given, checked against the checkpoint: ``Box(N, F)`` or ``Box(K, N, F)`` with
-        the same ``(N, F)`` and ``K <= context_length``
+        the same ``(N, F)`` and ``K <= context_length``. The dtype and the ``K`` the checkpoint was saved with are
+        not checked; bounds other than the recorded ones give a warning, not an error
     :param action_space: if given, must be ``Discrete`` with the checkpoint's ``n``
     :param device: where to put the weights
     :return: ``(model, info)``: the model in eval mode, and the parsed ``config.json`` (``info["gpt_config"]``
@@ -157,6 +163,7 @@ def load_checkpoint(
     info = read_checkpoint_config(directory)
     config: GPTConfig = info["gpt_config"]
     check_spaces(config, observation_space, action_space, where=f"checkpoint {directory}")
+    _warn_if_bounds_differ(info.get("observation_space"), observation_space, directory)
 
     path = directory / WEIGHTS_FILE
     if not path.is_file():
@@ -235,6 +242,28 @@ def _check_sizes(config: GPTConfig, shapes: dict[str, tuple[int, ...]], config_p
     if missing:
         raise CheckpointError(f"{config_path} gives {missing}, but no tensor of {weights_path} has a dimension of that "
                               "size; the config does not describe these weights (corrupt config?)")
+
+
+def _warn_if_bounds_differ(recorded: Any, observation_space: spaces.Space | None, directory: Path) -> None:
+    """Warn when the env's observation bounds are not those the checkpoint recorded: the shapes fit, but features
+    scaled differently would give the model inputs unlike those it was trained on."""
+    if not isinstance(observation_space, spaces.Box) or not isinstance(recorded, dict):
+        return
+    env, saved = _box_summary(observation_space), {key: recorded.get(key) for key in ("low", "high")}
+    if saved != {key: env[key] for key in ("low", "high")}:
+        warnings.warn(f"observation space bounds {_bounds_text(env)} differ from those checkpoint {directory} was "
+                      f"saved with, {_bounds_text(saved)} ([min, max] over elements): are the features scaled as in "
+                      "training?", stacklevel=3)
+
+
+def _bounds_text(summary: dict[str, Any]) -> str:
+    """``low [min, max], high [min, max]`` of a :func:`_box_summary` (a bound not in that form as recorded)."""
+    parts = []
+    for key in ("low", "high"):
+        bound = summary.get(key)
+        ok = isinstance(bound, dict) and bound.keys() >= {"min", "max"}
+        parts.append(f"{key} [{bound['min']}, {bound['max']}]" if ok else f"{key} {bound!r}")
+    return ", ".join(parts)
 
 
 def _box_summary(space: spaces.Box) -> dict[str, Any]:

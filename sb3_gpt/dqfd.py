@@ -16,6 +16,9 @@ replay (no prioritised replay, no dueling head, no demonstration-only pre-phase)
 demonstrations: their pairs need not be transitions the agent took (e.g. a demonstrator's labels of the states
 the agent visited, as DAgger collects them).
 
+With a ``VecNormalize`` env the demonstrations are given raw and normalised with its current statistics each time
+a batch of them is sampled, as SB3's replay buffer normalises its batches.
+
 The demonstrations are not saved with the model (a large array, and the data is the caller's): a loaded
 ``DQfD`` trains without the margin loss until :meth:`DQfD.set_demonstrations` is called again.
 """
@@ -61,7 +64,11 @@ class DQfD(DQN):
             self.set_demonstrations(*demonstrations)
 
     def set_demonstrations(self, observations: np.ndarray, actions: np.ndarray) -> None:
-        """Use these ``(observation, action)`` pairs for the margin loss (replacing any earlier ones)."""
+        """Use these ``(observation, action)`` pairs for the margin loss (replacing any earlier ones).
+
+        Observations are raw, as the env returns them before any ``VecNormalize``: with one, each sampled batch is
+        normalised with its statistics at that gradient step, as the replay batches are.
+        """
         obs = np.asarray(observations, dtype=np.float32)
         acts = np.asarray(actions)
         shape, n_actions = self.observation_space.shape, int(self.action_space.n)
@@ -77,7 +84,8 @@ class DQfD(DQN):
         self._demo_actions = th.as_tensor(acts, dtype=th.long, device=self.device)
 
     def margin_loss(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """``J_E`` of the module docstring on one batch (``actions``: ``(B,)`` long)."""
+        """``J_E`` of the module docstring on one batch of observations as the Q-network sees them (normalised, with
+        ``VecNormalize``) and ``(B,)`` long actions."""
         q = self.q_net(observations)
         margins = th.full_like(q, self.margin)
         margins.scatter_(1, actions[:, None], 0.0)
@@ -109,7 +117,7 @@ class DQfD(DQN):
             if use_demos:
                 # numpy's generator, seeded by SB3's set_random_seed, keeps runs reproducible
                 picks = th.as_tensor(np.random.randint(0, len(self._demo_actions), demo_batch), device=self.device)
-                demo_loss = self.margin_loss(self._demo_obs[picks], self._demo_actions[picks])
+                demo_loss = self.margin_loss(self._normalize_demo_obs(self._demo_obs[picks]), self._demo_actions[picks])
                 loss = td_loss + self.margin_weight * demo_loss
                 margin_losses.append(demo_loss.item())
             self.policy.optimizer.zero_grad()
@@ -121,6 +129,15 @@ class DQfD(DQN):
         self.logger.record("train/loss", np.mean(td_losses))
         if margin_losses:
             self.logger.record("train/margin_loss", np.mean(margin_losses))
+
+    def _normalize_demo_obs(self, observations: th.Tensor) -> th.Tensor:
+        """Demonstrations are kept raw; with ``VecNormalize`` the replay batches are normalised with its current
+        statistics, so the margin loss must see the demonstrations normalised the same way (as SB3's buffer
+        does it: at sampling time, with the statistics of that moment)."""
+        if self._vec_normalize_env is None:
+            return observations
+        normalized = self._vec_normalize_env.normalize_obs(observations.cpu().numpy())
+        return th.as_tensor(normalized, dtype=th.float32, device=self.device)
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_demo_obs", "_demo_actions"]

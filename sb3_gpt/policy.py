@@ -7,6 +7,7 @@ Linear take the pretrained weights, so before any update ``argmax Q`` is the pre
 
 from __future__ import annotations
 
+import math
 import os
 import warnings
 from dataclasses import asdict, replace
@@ -20,7 +21,7 @@ from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 from torch import nn
 
-from sb3_gpt.checkpoint import check_spaces, load_checkpoint, read_checkpoint_config
+from sb3_gpt.checkpoint import CheckpointError, check_spaces, load_checkpoint, read_checkpoint_config
 from sb3_gpt.model import GPTBackbone, GPTConfig
 
 
@@ -51,10 +52,11 @@ class GPTQPolicy(DQNPolicy):
 
     Use with ``DQN("GPTQPolicy", env, policy_kwargs=...)`` after ``import sb3_gpt``. Prefer
     ``policy_kwargs=gpt_policy_kwargs(checkpoint, ...)``: it stores the architecture next to the path, so
-    ``DQN.load`` of the saved model works after the checkpoint directory is gone.
+    ``DQN.load`` of the saved model works after the checkpoint directory is gone, damaged or overwritten.
 
-    Architecture: ``gpt_checkpoint`` if given (and present), else ``gpt_config``, else a default
-    :class:`GPTConfig` sized from the spaces. Dropout is always 0 here (SB3 runs the target network in eval mode).
+    Architecture: ``gpt_checkpoint`` if given (and, with ``gpt_config``, readable and of that architecture), else
+    ``gpt_config``, else a default :class:`GPTConfig` sized from the spaces. Dropout is always 0 here (SB3 runs the
+    target network in eval mode).
 
     Keeping the prior: SB3's default exploration (epsilon 1.0 -> 0.05 over 10% of training) acts randomly at
     first, and large early TD updates can overwrite the prior. Recommended starting point::
@@ -71,16 +73,17 @@ class GPTQPolicy(DQNPolicy):
     :param action_space: ``Discrete(A)``
     :param lr_schedule: learning-rate schedule (given by the algorithm)
     :param gpt_checkpoint: a checkpoint directory written by :func:`~sb3_gpt.checkpoint.save_checkpoint`
-    :param gpt_config: the architecture (:class:`GPTConfig` or dict); with ``gpt_checkpoint`` it must match the
-        checkpoint, and it lets the policy be rebuilt when the checkpoint is missing (``DQN.load``), with a
-        warning, from fresh weights that the caller is expected to overwrite
+    :param gpt_config: the architecture (:class:`GPTConfig` or dict). With ``gpt_checkpoint`` it lets the policy be
+        rebuilt when the checkpoint is missing, unreadable or of another architecture (``DQN.load`` after the
+        checkpoint was deleted, damaged or overwritten): a warning, then fresh weights that the caller is expected
+        to overwrite
     :param backbone_lr_scale: the backbone's learning rate is this times the algorithm's (the Q head's is 1x);
-        re-applied at every optimizer step, so SB3's learning-rate schedule still drives both
+        re-applied at every optimizer step, so SB3's learning-rate schedule still drives both. Finite, ``>= 0``
     :param freeze_backbone: train the Q head only
     :param q_init_scale: from a checkpoint, the Q head starts as ``q_init_scale * logits + q_init_offset``: the
         greedy action is the pretrained one for any ``q_init_scale > 0``, while the scale sets the initial action
-        gaps and the offset the initial value level, in the units of the env's returns
-    :param q_init_offset: see ``q_init_scale``
+        gaps and the offset the initial value level, in the units of the env's returns. Finite, ``> 0``
+    :param q_init_offset: see ``q_init_scale``. Finite
     :param net_arch: must be ``None`` or ``[]``: the Q head is a single Linear
     :param activation_fn: unused (no hidden layers); kept for SB3's constructor signature
     :param normalize_images: unused for these observations; kept for SB3's constructor signature
@@ -107,10 +110,15 @@ class GPTQPolicy(DQNPolicy):
     ) -> None:
         if net_arch:
             raise ValueError(f"GPTQPolicy needs net_arch=[] (the Q head is one Linear), got {net_arch}")
-        if backbone_lr_scale < 0:
-            raise ValueError(f"backbone_lr_scale must be >= 0, got {backbone_lr_scale}")
-        if not q_init_scale > 0:
-            raise ValueError(f"q_init_scale must be > 0 (it must keep the greedy action), got {q_init_scale}")
+        # NaN compares False with everything, so each check asks for what is allowed rather than against it
+        if not (math.isfinite(backbone_lr_scale) and backbone_lr_scale >= 0):
+            raise ValueError(f"backbone_lr_scale must be a finite number >= 0, got {backbone_lr_scale}")
+        if not (math.isfinite(q_init_scale) and q_init_scale > 0):
+            raise ValueError(
+                f"q_init_scale must be a finite number > 0 (it must keep the greedy action), got {q_init_scale}"
+            )
+        if not math.isfinite(q_init_offset):
+            raise ValueError(f"q_init_offset must be a finite number, got {q_init_offset}")
         config, pretrained = _resolve_architecture(gpt_checkpoint, gpt_config, observation_space, action_space)
         # read by _build, which DQNPolicy.__init__ calls
         self.gpt_checkpoint = None if gpt_checkpoint is None else str(gpt_checkpoint)
@@ -198,31 +206,55 @@ def _resolve_architecture(
     observation_space: spaces.Space,
     action_space: spaces.Space,
 ) -> tuple[GPTConfig, dict[str, th.Tensor] | None]:
-    """:return: ``(config with dropout 0, pretrained GPT state dict or None)``"""
+    """:return: ``(config with dropout 0, pretrained GPT state dict or None)``
+
+    With ``gpt_config``, a checkpoint that is missing, unreadable or of another architecture is not needed: the
+    policy is built from ``gpt_config`` with fresh weights, with a warning (``DQN.load`` then puts the saved weights
+    in). Without it, the checkpoint must load.
+    """
     config = None if gpt_config is None else replace(as_gpt_config(gpt_config), dropout=0.0)
+    if checkpoint is not None and config is None:
+        try:
+            model, _ = load_checkpoint(checkpoint, observation_space, action_space)
+        except FileNotFoundError as e:
+            raise FileNotFoundError(
+                f"{e}. Restore it, or (when loading a saved DQN) pass custom_objects={{'policy_kwargs': ...}}"
+                " with a 'gpt_config'; create models with policy_kwargs=sb3_gpt.gpt_policy_kwargs(path) so the"
+                " architecture is saved with them."
+            ) from e
+        return replace(model.config, dropout=0.0), model.state_dict()
     if checkpoint is not None:
-        if Path(checkpoint).exists() or config is None:
-            try:
-                model, _ = load_checkpoint(checkpoint, observation_space, action_space)
-            except FileNotFoundError as e:
-                raise FileNotFoundError(
-                    f"{e}. Restore it, or (when loading a saved DQN) pass custom_objects={{'policy_kwargs': ...}}"
-                    " with a 'gpt_config'; create models with policy_kwargs=sb3_gpt.gpt_policy_kwargs(path) so the"
-                    " architecture is saved with them."
-                ) from e
-            loaded = replace(model.config, dropout=0.0)
-            if config is not None and config != loaded:
-                raise ValueError(f"gpt_config {config} does not match checkpoint {checkpoint}: {loaded}")
-            return loaded, model.state_dict()
+        state, why = _checkpoint_state(checkpoint, config, observation_space, action_space)
+        if state is not None:
+            return config, state
         warnings.warn(
-            f"GPT checkpoint {checkpoint} not found: building the architecture from gpt_config with fresh weights. "
-            "Expected inside DQN.load (the saved weights replace them); otherwise the pretrained prior is not used.",
+            f"GPT checkpoint {checkpoint} {why}: building the architecture from gpt_config with fresh weights. "
+            "Right inside DQN.load (the saved weights replace them); for a new agent the pretrained prior is not "
+            "used: restore the checkpoint, or call gpt_policy_kwargs(path) again for the one there now.",
             stacklevel=3,
         )
     if config is None:
         config = _default_config(observation_space, action_space)
     check_spaces(config, observation_space, action_space, where="gpt_config")
     return config, None
+
+
+def _checkpoint_state(
+    checkpoint: str | os.PathLike[str], config: GPTConfig, observation_space: spaces.Space, action_space: spaces.Space
+) -> tuple[dict[str, th.Tensor] | None, str]:
+    """:return: ``(the checkpoint's GPT state dict, "")`` if it loads and is of architecture ``config``, else
+    ``(None, why not)``. The spaces are checked as by :func:`load_checkpoint` once the architecture matches (the
+    architecture decides which spaces fit), so a ``ValueError`` about them is raised, not returned."""
+    try:
+        found = replace(read_checkpoint_config(checkpoint)["gpt_config"], dropout=0.0)
+        if found != config:
+            return None, f"does not match gpt_config (the checkpoint has {found}, gpt_config is {config})"
+        model, _ = load_checkpoint(checkpoint, observation_space, action_space)
+    except FileNotFoundError as e:
+        return None, f"is unreadable: {e}" if Path(checkpoint).exists() else "not found"
+    except (CheckpointError, OSError) as e:  # corrupt, truncated, not ours, or not readable by this user
+        return None, f"is unreadable: {e}"
+    return model.state_dict(), ""
 
 
 def _default_config(observation_space: spaces.Space, action_space: spaces.Space) -> GPTConfig:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 from stable_baselines3 import DQN
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_gpt import DQfD
 
@@ -71,6 +72,23 @@ def test_demonstrations_are_not_saved_and_the_settings_are(make_env, tmp_path) -
     assert loaded._demo_obs is None  # trains as DQN until set_demonstrations
     loaded.set_demonstrations(*_demonstrations(10, 1))
     assert loaded._demo_actions.shape == (10,)
+
+
+def test_demonstrations_are_normalised_like_replay_batches(make_env) -> None:
+    """With VecNormalize the replay batches are normalised observations; the demonstrations (given raw, as the
+    env returns them) must be normalised with the same current statistics before the margin loss sees them."""
+    env = VecNormalize(DummyVecEnv([lambda: make_env(None)]), norm_reward=False)
+    demos = _demonstrations(1, seed=0)  # one pair: every pick is this observation
+    model = DQfD("MlpPolicy", env, demonstrations=demos, **SMALL_DQN)
+    model.learn(100)  # fills the replay buffer and moves the running statistics
+    seen: list[torch.Tensor] = []
+    margin_loss = model.margin_loss
+    model.margin_loss = lambda obs, actions: seen.append(obs.clone()) or margin_loss(obs, actions)
+    model.train(gradient_steps=1, batch_size=8)
+    expected = env.normalize_obs(demos[0])
+    assert not np.allclose(expected, demos[0], atol=0.1)  # the statistics are not the identity
+    assert len(seen) == 1 and seen[0].shape == (8, 4, 5) and seen[0].dtype == torch.float32
+    torch.testing.assert_close(seen[0], torch.from_numpy(expected).expand(8, 4, 5))
 
 
 @pytest.mark.parametrize(("obs_shape", "actions", "message"), [

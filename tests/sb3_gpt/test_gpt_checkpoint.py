@@ -6,6 +6,7 @@ import json
 import os
 import pickle
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -73,6 +74,39 @@ def test_overwrite_is_explicit_and_atomic(saved: tuple[GPT, Path], tiny_config: 
     plain.mkdir()
     with pytest.raises(FileExistsError, match="not a checkpoint"):
         save_checkpoint(other, plain, OBS_3, ACT, overwrite=True)
+
+
+def test_interrupted_overwrite_keeps_the_old_checkpoint(
+    saved: tuple[GPT, Path], tiny_config: GPTConfig, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Ctrl-C between moving the old checkpoint aside and moving the new one in puts the old one back."""
+    model, directory = saved
+    real_replace, calls = os.replace, []
+
+    def interrupted_replace(src, dst) -> None:
+        calls.append((src, dst))
+        if len(calls) == 2:  # old -> aside went through; new -> final is interrupted
+            raise KeyboardInterrupt
+        real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", interrupted_replace)
+    with pytest.raises(KeyboardInterrupt):
+        save_checkpoint(GPT(tiny_config), directory, OBS_3, ACT, overwrite=True)
+    monkeypatch.undo()
+    loaded, _ = load_checkpoint(directory)
+    obs = torch.zeros(1, 3, 4, 5)
+    torch.testing.assert_close(loaded(obs), model(obs), rtol=0, atol=0)
+    assert [p.name for p in tmp_path.iterdir()] == ["ckpt"]  # neither the new copy nor the old one left aside
+
+
+def test_other_observation_bounds_warn(saved: tuple[GPT, Path]) -> None:
+    _, directory = saved
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        load_checkpoint(directory, OBS_3, ACT)  # the bounds it was saved with: silent
+        load_checkpoint(directory, OBS_1, ACT)  # fewer steps, same bounds: silent
+    with pytest.warns(UserWarning, match=r"bounds low \[0.0, 0.0\], high \[100.0, 100.0\].*\[-1.0, -1.0\]"):
+        load_checkpoint(directory, spaces.Box(0.0, 100.0, (3, 4, 5), np.float32), ACT)
 
 
 def test_missing_files_name_the_path(saved: tuple[GPT, Path], tmp_path: Path) -> None:

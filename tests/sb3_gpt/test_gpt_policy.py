@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import re
 import shutil
 from pathlib import Path
 from typing import Any
@@ -12,7 +14,16 @@ import torch
 from gymnasium import spaces
 from stable_baselines3 import DQN
 
-from sb3_gpt import GPTFeaturesExtractor, GPTQPolicy, gpt_policy_kwargs, load_checkpoint
+from sb3_gpt import (
+    GPT,
+    CheckpointError,
+    GPTConfig,
+    GPTFeaturesExtractor,
+    GPTQPolicy,
+    gpt_policy_kwargs,
+    load_checkpoint,
+    save_checkpoint,
+)
 
 SMALL_DQN: dict[str, Any] = {"buffer_size": 1_000, "learning_starts": 50, "batch_size": 16, "train_freq": 4}
 
@@ -77,6 +88,54 @@ def test_save_load_after_checkpoint_is_deleted(
     torch.testing.assert_close(_q_values(loaded, obs), _q_values(model, obs), rtol=0, atol=0)
     assert _state_equal(loaded.q_net_target, model.q_net_target)
     assert [g["lr_scale"] for g in loaded.policy.optimizer.param_groups] == [0.5, 1.0]
+
+
+def _damage(checkpoint: Path, damage: str, env) -> str:
+    """Overwrite ``checkpoint`` with another architecture or garbage weights; :return: the reason to expect."""
+    if damage == "other architecture":
+        other = GPTConfig(4, 5, 3, context_length=3, d_model=16, n_heads=2, n_layers=1)
+        save_checkpoint(GPT(other), checkpoint, env.observation_space, env.action_space, overwrite=True)
+        return "does not match gpt_config"
+    (checkpoint / "model.safetensors").write_bytes(b"garbage")
+    return "is unreadable: .*not a readable safetensors file"
+
+
+@pytest.mark.parametrize("damage", ["other architecture", "garbage weights"])
+def test_save_load_after_checkpoint_is_overwritten_or_damaged(
+    make_env, pretrained_checkpoint: Path, random_observations, tmp_path: Path, damage: str
+) -> None:
+    """The zip holds every weight: a checkpoint that no longer fits its saved gpt_config is not needed."""
+    checkpoint = tmp_path / "copy"
+    shutil.copytree(pretrained_checkpoint, checkpoint)
+    env = make_env(3)
+    model = DQN("GPTQPolicy", env, policy_kwargs=gpt_policy_kwargs(checkpoint), **SMALL_DQN)
+    model.learn(100)
+    model.save(tmp_path / "dqn.zip")
+    why = _damage(checkpoint, damage, env)
+
+    with pytest.warns(UserWarning, match=f"{re.escape(str(checkpoint))} {why}.*from gpt_config with fresh weights"):
+        loaded = DQN.load(tmp_path / "dqn.zip", env=env)
+    obs = random_observations(np.random.default_rng(5), 64, history=3)
+    torch.testing.assert_close(_q_values(loaded, obs), _q_values(model, obs), rtol=0, atol=0)
+    assert _state_equal(loaded.q_net_target, model.q_net_target)
+
+
+@pytest.mark.parametrize("damage", ["other architecture", "garbage weights"])
+def test_without_gpt_config_a_damaged_checkpoint_is_an_error(
+    make_env, pretrained_checkpoint: Path, tmp_path: Path, damage: str
+) -> None:
+    checkpoint = tmp_path / "copy"
+    shutil.copytree(pretrained_checkpoint, checkpoint)
+    env = make_env(3)
+    model = DQN("GPTQPolicy", env, policy_kwargs={"gpt_checkpoint": str(checkpoint)}, **SMALL_DQN)
+    model.save(tmp_path / "dqn.zip")
+    _damage(checkpoint, damage, env)
+    if damage == "garbage weights":
+        with pytest.raises(CheckpointError, match="not a readable safetensors file"):
+            DQN.load(tmp_path / "dqn.zip", env=env)
+    else:  # the policy is built as the path says now, and the saved weights do not fit it
+        with pytest.raises(RuntimeError, match="size mismatch"):
+            DQN.load(tmp_path / "dqn.zip", env=env)
 
 
 def test_plain_path_kwarg_explains_missing_checkpoint(make_env, pretrained_checkpoint: Path, tmp_path: Path) -> None:
@@ -153,8 +212,23 @@ def test_q_init_scale_and_offset_keep_the_greedy_action(make_env, pretrained_che
         logits = gpt(torch.from_numpy(obs))[:, -1]
     torch.testing.assert_close(_q_values(model, obs), 2.5 * logits + 4.0, rtol=1e-5, atol=1e-5)
     assert _state_equal(model.q_net, model.q_net_target)
-    with pytest.raises(ValueError, match="q_init_scale must be > 0"):
+    with pytest.raises(ValueError, match="q_init_scale must be a finite number > 0"):
         DQN("GPTQPolicy", make_env(None), policy_kwargs={**kwargs, "q_init_scale": 0.0}, **SMALL_DQN)
+
+
+@pytest.mark.parametrize(("name", "value", "allowed"), [
+    ("backbone_lr_scale", math.nan, "a finite number >= 0"),
+    ("backbone_lr_scale", math.inf, "a finite number >= 0"),
+    ("backbone_lr_scale", -1.0, "a finite number >= 0"),
+    ("q_init_scale", math.nan, "a finite number > 0"),
+    ("q_init_scale", math.inf, "a finite number > 0"),
+    ("q_init_scale", 0.0, "a finite number > 0"),
+    ("q_init_offset", math.nan, "a finite number"),
+    ("q_init_offset", -math.inf, "a finite number"),
+])
+def test_non_finite_settings_are_refused(name: str, value: float, allowed: str) -> None:
+    with pytest.raises(ValueError, match=f"{name} must be {allowed}.*got {value}"):
+        GPTQPolicy(spaces.Box(-1, 1, (4, 5), np.float32), spaces.Discrete(3), lambda _: 1e-3, **{name: value})
 
 
 def test_training_mode_reaches_every_submodule(make_env) -> None:
