@@ -116,7 +116,8 @@ class UnsignalisedIntersectionEnv(gym.Env):
     2. Termination (success): the ego arrives ``scenario.exit_length`` (30 m) along its exit arm.
     3. Truncation (failure): ``scenario.time_limit`` (60 s) of simulated time since insertion, i.e. 120 decisions.
 
-    Calling ``step`` after the episode ended raises ``RuntimeError``; call ``reset``. A simulator failure during
+    Calling ``step`` after the episode ended raises ``RuntimeError``; call ``reset``. After ``close()``,
+    ``step``, ``reset`` and ``render`` raise ``RuntimeError``: create a new env. A simulator failure during
     ``reset`` or ``step`` raises :class:`~intersection_gym.backends.base.SimulatorError` (a ``BackendError``) naming
     the env, the backend, the decision step and the episode's ``reset`` and simulator seeds; the episode is then
     over and ``reset()`` starts a fresh simulation (a dead worker process is restarted).
@@ -127,7 +128,8 @@ class UnsignalisedIntersectionEnv(gym.Env):
     (m, ``inf`` on an empty road), ``position`` (x, y in m), ``heading``, ``route``, ``route_progress``,
     ``route_length``, ``rewards``; ``collision_with`` after a collision; ``ssm`` with ``simulation.ssm=True``: SUMO's
     SSM device's ``minTTC``, ``maxDRAC`` and ``minPET`` over the episode so far (s, m/s^2, s; ``inf``/``0`` before
-    any conflict is logged); ``expert_action`` with ``ego.control="sumo"``. At the last step,
+    any conflict is logged); ``expert_action`` with ``ego.control="sumo"``. After ``reset`` also
+    ``simulator_seed`` (the seed SUMO or highway-env got, drawn from the reset seed). At the last step,
     ``episode_summary`` (:class:`~intersection_gym.episode_summary.EpisodeSummary` as a dict).
 
     ## Arguments

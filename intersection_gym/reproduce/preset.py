@@ -2,18 +2,20 @@
 
 The shipped presets live in ``intersection_gym/presets/`` (``quick``: minutes, CI; ``paper``: the full
 experiment). :func:`load_preset` takes a shipped name or a path, applies ``--set section.key=value`` overrides and
-validates everything before any stage starts: an unknown key, a wrong type, a value out of range, an env override
-that :class:`~intersection_gym.config.IntersectionConfig` refuses or a DQN argument that
-:class:`stable_baselines3.DQN` does not take raises :class:`PresetError` naming the key, the value and what is
-allowed. ``docs/reproduction.md`` documents the keys.
+validates everything before any stage starts: an unknown key, a wrong type, a value out of range (a float that is
+not finite, more episodes than their seed range holds, a seed SB3 cannot take), an env override that
+:class:`~intersection_gym.config.IntersectionConfig` refuses, a GPT that :class:`~sb3_gpt.GPTConfig` refuses or a
+DQN argument that :class:`stable_baselines3.DQN` does not take (or takes with another type or range) raises
+:class:`PresetError` naming the key, the value and what is allowed. ``docs/reproduction.md`` documents the keys.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import inspect
+import math
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -25,6 +27,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 from intersection_gym.config import ConfigError, IntersectionConfig
+from intersection_gym.scenario_seeds import SPLIT_SEEDS, TEST_SEEDS, TRAIN_SEEDS, VALIDATION_SEEDS
 
 TRAINED_VARIANTS = ("drl_gpt", "gpt_scratch", "mlp")
 BASELINES = ("rbs", "fls", "dijkstra", "expert")
@@ -105,6 +108,13 @@ _MINIMUM = {"run.workers": 1, "demos.episodes": 2, "pretrain.context_length": 1,
             "train.margin_weight": 0.0, "train.steps": 1, "train.n_envs": 1, "train.eval_every": 1,
             "train.eval_episodes": 1, "train.checkpoint_every": 1, "evaluate.episodes": 1, "transfer.episodes": 0,
             "report.clip_frames": 1}
+_ABOVE = {"pretrain.lr": 0.0, "train.margin": 0.0}  # exclusive lower bounds
+# episode counts are the first seeds of a fixed range (scenario_seeds.py): more than it holds cannot be run
+_MAXIMUM = {"demos.episodes": (len(TRAIN_SEEDS), "the TRS seeds the demonstrations come from"),
+            "train.eval_episodes": (len(VALIDATION_SEEDS), "the validation seeds of the learning curve"),
+            "evaluate.episodes": (min(len(SPLIT_SEEDS[s]) for s in SPLITS), "the seeds of the smaller split, TES"),
+            "transfer.episodes": (len(TEST_SEEDS), "the TES seeds of the transfer evaluation")}
+SEED_LIMIT = 2**32  # numpy (and so SB3's set_random_seed) takes seeds 0 <= seed < 2**32
 
 
 @dataclass(frozen=True)
@@ -190,6 +200,12 @@ def _section(name: str, cls: type, values: Any) -> Any:
         minimum = _MINIMUM.get(f"{name}.{key}")
         if minimum is not None and checked[key] < minimum:
             raise PresetError(f"{name}.{key} = {value!r} is out of range; expected at least {minimum}")
+        above = _ABOVE.get(f"{name}.{key}")
+        if above is not None and not checked[key] > above:
+            raise PresetError(f"{name}.{key} = {checked[key]!r} is out of range; expected > {above:g}")
+        maximum, why = _MAXIMUM.get(f"{name}.{key}", (None, ""))
+        if maximum is not None and checked[key] > maximum:
+            raise PresetError(f"{name}.{key} = {value!r} is out of range; expected at most {maximum} ({why})")
     return cls(**checked)
 
 
@@ -203,6 +219,8 @@ def _check_type(key: str, value: Any, default: Any) -> Any:
     elif isinstance(default, float):
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
         value = float(value) if ok else value
+        if ok and not math.isfinite(value):  # TOML has nan and inf; no setting means either (nan > 0 is False)
+            raise PresetError(f"{key} = {value!r} is not finite; expected a finite number")
     elif isinstance(default, int):
         ok = isinstance(value, int) and not isinstance(value, bool)
     elif isinstance(default, tuple):
@@ -248,14 +266,15 @@ def _check_choices(preset: Preset) -> None:
         raise PresetError(f"pretrain.dagger_rounds = {preset.pretrain.dagger_rounds} with pretrain.context_length = "
                           f"{preset.pretrain.context_length}: DAgger rollouts record one (N, F) observation per step "
                           "and run the clone on it, so they need context_length = 1")
-    if not preset.train.margin > 0:
-        raise PresetError(f"train.margin = {preset.train.margin!r} is out of range; expected > 0")
     within("transfer.methods", preset.transfer.methods, (*TRAINED_VARIANTS, *BASELINES, "bc"))
     if "drl_gpt" not in preset.train.variants:
         raise PresetError(f"train.variants = {list(preset.train.variants)!r} lacks 'drl_gpt', the method reproduced")
     if "expert" not in preset.evaluate.baselines:
         raise PresetError("evaluate.baselines must include 'expert': ADE/FDE are measured against its trajectories")
     train = preset.train
+    _check_seeds(preset)
+    _check_gpt(preset)
+    _check_dagger_seeds(preset)
     for key in ("eval_every", "checkpoint_every"):
         if getattr(train, key) % train.n_envs:
             raise PresetError(f"train.{key} = {getattr(train, key)} must be a multiple of train.n_envs = "
@@ -263,13 +282,7 @@ def _check_choices(preset: Preset) -> None:
     if train.checkpoint_every % train.eval_every:
         raise PresetError(f"train.checkpoint_every = {train.checkpoint_every} must be a multiple of "
                           f"train.eval_every = {train.eval_every} (a resumed run keeps the evaluation grid)")
-    from stable_baselines3 import DQN
-
-    taken = set(inspect.signature(DQN.__init__).parameters) - {"self", "policy", "env", "seed"}
-    for table in ("common", "finetune", "scratch"):
-        unknown = set(getattr(train, table)) - taken
-        if unknown:
-            raise PresetError(f"train.{table} has key(s) {sorted(unknown)} that stable_baselines3.DQN does not take")
+    _check_dqn_arguments(train)
     for setting, overrides in preset.transfer.settings.items():
         if not isinstance(overrides, Mapping):
             raise PresetError(f"transfer.settings.{setting} = {overrides!r} must be a table of env overrides")
@@ -277,6 +290,142 @@ def _check_choices(preset: Preset) -> None:
             IntersectionConfig.from_dict(preset.env).updated(overrides)
         except ConfigError as error:
             raise PresetError(f"transfer.settings.{setting}: {error}") from error
+
+
+def _check_seeds(preset: Preset) -> None:
+    seeds = preset.run.seeds
+    # SB3 seeds numpy with the run's seed and, after a resume, with seed + the steps done (at most train.steps +
+    # n_envs - 1, the last vector step's overshoot): all of them must stay below 2**32
+    limit = SEED_LIMIT - preset.train.steps - preset.train.n_envs
+    bad = [s for s in seeds if not 0 <= s <= limit]
+    if bad:
+        raise PresetError(f"run.seeds = {list(seeds)!r}: {bad} out of range; expected 0 <= seed <= {limit} (SB3 "
+                          f"seeds numpy with up to seed + train.steps + train.n_envs - 1, which must be < 2**32)")
+    repeated = sorted({s for s in seeds if seeds.count(s) > 1})
+    if repeated:  # the runs of a seed share one folder: a repeat would train twice into it
+        raise PresetError(f"run.seeds = {list(seeds)!r} repeats {repeated}; expected distinct seeds")
+
+
+def _check_gpt(preset: Preset) -> None:
+    """Build the pretraining stage's :class:`~sb3_gpt.GPTConfig` now, so that its rules (e.g. ``d_model``
+    divisible by the number of heads) refuse the preset before demonstrations are collected."""
+    from intersection_gym.actions import action_space
+    from intersection_gym.observation import observation_space
+    from sb3_gpt import GPTConfig
+
+    cfg = preset.pretrain
+    env_config = preset.env_config(observation={"history_length": cfg.context_length})
+    obs_space = observation_space(env_config)
+    try:  # the same arguments as pipeline.stage_pretrain (vehicle_attention does not change the rules)
+        GPTConfig(n_entities=obs_space.shape[-2], n_features=obs_space.shape[-1],
+                  n_actions=int(action_space(env_config.action).n), context_length=cfg.context_length,
+                  d_model=cfg.d_model)
+    except ValueError as error:
+        raise PresetError(f"pretrain.d_model = {cfg.d_model} (with pretrain.context_length = {cfg.context_length})"
+                          f" is refused by the GPT: {error}") from error
+
+
+def _check_dagger_seeds(preset: Preset) -> None:
+    from intersection_gym.reproduce.pipeline import DAGGER_FIRST_SEED, DAGGER_NO_ATTENTION_OFFSET
+
+    cfg = preset.pretrain
+    if not cfg.dagger_rounds:
+        return
+    # the GPT without vehicle attention rolls out from the higher first seed; every rollout seed must be a TRS one
+    last = DAGGER_FIRST_SEED + DAGGER_NO_ATTENTION_OFFSET + cfg.dagger_rounds * cfg.dagger_episodes - 1
+    if last >= TRAIN_SEEDS.stop:
+        raise PresetError(f"pretrain.dagger_rounds x pretrain.dagger_episodes = {cfg.dagger_rounds} x "
+                          f"{cfg.dagger_episodes} needs TRS seeds up to {last}; TRS ends at {TRAIN_SEEDS.stop - 1}: "
+                          f"expected a product of at most "
+                          f"{TRAIN_SEEDS.stop - DAGGER_FIRST_SEED - DAGGER_NO_ATTENTION_OFFSET}")
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _is_train_freq(value: Any) -> bool:
+    if _is_int(value):
+        return value >= 1
+    return (isinstance(value, list) and len(value) == 2 and _is_int(value[0]) and value[0] >= 1
+            and value[1] in ("step", "episode"))
+
+
+_Rule = tuple[Callable[[Any], bool], str]  # (accepts the value, what is expected)
+# the DQN arguments a preset can give, checked here rather than by SB3 once pretraining is done (an argument a
+# newer SB3 adds passes unchecked)
+_DQN_ARGUMENTS: dict[str, _Rule] = {
+    "learning_rate": (lambda v: _is_number(v) and v > 0, "a finite number > 0"),
+    "buffer_size": (lambda v: _is_int(v) and v >= 1, "an int >= 1"),
+    "learning_starts": (lambda v: _is_int(v) and v >= 0, "an int >= 0"),
+    "batch_size": (lambda v: _is_int(v) and v >= 1, "an int >= 1"),
+    "tau": (lambda v: _is_number(v) and 0 < v <= 1, "a finite number in (0, 1]"),
+    "gamma": (lambda v: _is_number(v) and 0 <= v <= 1, "a finite number in [0, 1]"),
+    "train_freq": (_is_train_freq, "an int >= 1 or [int >= 1, 'step' or 'episode']"),
+    "gradient_steps": (lambda v: _is_int(v) and (v == -1 or v >= 1), "-1 or an int >= 1"),
+    "n_steps": (lambda v: _is_int(v) and v >= 1, "an int >= 1"),
+    "target_update_interval": (lambda v: _is_int(v) and v >= 1, "an int >= 1"),
+    "exploration_fraction": (lambda v: _is_number(v) and 0 < v <= 1, "a finite number in (0, 1]"),
+    "exploration_initial_eps": (lambda v: _is_number(v) and 0 <= v <= 1, "a finite number in [0, 1]"),
+    "exploration_final_eps": (lambda v: _is_number(v) and 0 <= v <= 1, "a finite number in [0, 1]"),
+    "max_grad_norm": (lambda v: _is_number(v) and v > 0, "a finite number > 0"),
+    "stats_window_size": (lambda v: _is_int(v) and v >= 1, "an int >= 1"),
+    "optimize_memory_usage": (lambda v: isinstance(v, bool), "true or false"),
+    "tensorboard_log": (lambda v: isinstance(v, str), "a folder (a string)"),
+    "replay_buffer_kwargs": (lambda v: isinstance(v, Mapping), "a table"),
+    "replay_buffer_class": (lambda v: False, "a class, which a preset cannot give: leave it out"),
+    "policy_kwargs": (lambda v: isinstance(v, Mapping), "a table"),
+}
+_GPT_POLICY_ARGUMENTS: dict[str, _Rule] = {  # sb3_gpt.GPTQPolicy's numbers (it checks them only once built)
+    "q_init_scale": (lambda v: _is_number(v) and v > 0, "a finite number > 0 (it keeps the greedy action)"),
+    "q_init_offset": (_is_number, "a finite number"),
+    "backbone_lr_scale": (lambda v: _is_number(v) and v >= 0, "a finite number >= 0"),
+    "freeze_backbone": (lambda v: isinstance(v, bool), "true or false"),
+}
+_SET_BY_PIPELINE = {"self", "policy", "env", "seed", "verbose", "device", "_init_setup_model"}
+
+
+def _check_dqn_arguments(train: TrainSection) -> None:
+    from stable_baselines3 import DQN
+    from stable_baselines3.dqn.policies import DQNPolicy
+
+    from sb3_gpt import GPTQPolicy
+
+    parameters = set(inspect.signature(DQN.__init__).parameters)
+    for table in ("common", "finetune", "scratch"):
+        arguments = getattr(train, table)
+        unknown = set(arguments) - parameters
+        if unknown:
+            raise PresetError(f"train.{table} has key(s) {sorted(unknown)} that stable_baselines3.DQN does not take")
+        fixed = set(arguments) & _SET_BY_PIPELINE
+        if fixed:
+            raise PresetError(f"train.{table} has key(s) {sorted(fixed)} that the pipeline sets itself "
+                              f"({sorted(_SET_BY_PIPELINE - {'self'})})")
+        _check_rules(f"train.{table}", arguments, _DQN_ARGUMENTS, "stable_baselines3.DQN")
+        _check_rules(f"train.{table}.policy_kwargs", arguments.get("policy_kwargs", {}), _GPT_POLICY_ARGUMENTS,
+                     "sb3_gpt.GPTQPolicy")
+    # a variant's policy_kwargs are its recipe's, else common's (the tables are merged one level deep)
+    for variant in train.variants:
+        recipe = "finetune" if variant == "drl_gpt" else "scratch"
+        table = recipe if "policy_kwargs" in getattr(train, recipe) else "common"
+        policy = DQNPolicy if variant == "mlp" else GPTQPolicy  # "MlpPolicy" is DQNPolicy
+        taken = set(inspect.signature(policy.__init__).parameters) - {"self", "observation_space", "action_space",
+                                                                     "lr_schedule"}
+        unknown = set(getattr(train, table).get("policy_kwargs", {})) - taken
+        if unknown:
+            raise PresetError(f"train.{table}.policy_kwargs has key(s) {sorted(unknown)} that the policy of "
+                              f"{variant!r} ({policy.__name__}) does not take; it takes {sorted(taken)}")
+
+
+def _check_rules(table: str, values: Mapping[str, Any], rules: Mapping[str, _Rule], owner: str) -> None:
+    for key, value in values.items():
+        accepts, expected = rules.get(key, (lambda v: True, ""))
+        if not accepts(value):
+            raise PresetError(f"{table}.{key} = {value!r} is refused by {owner}; expected {expected}")
 
 
 def _apply_override(data: dict, override: str) -> None:

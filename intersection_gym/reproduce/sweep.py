@@ -10,6 +10,10 @@ ADE/FDE reference) are made once, by the driver, exactly as :mod:`~intersection_
 them. The results land in the report format: ``<out>/sweep/report.md``, ``trials.csv`` (one row per trial) and
 ``results.json``, with one row per grid point (mean +- std over seeds).
 
+A grid may vary only what a trial reads: keys of ``[train]`` that the swept variant uses (not ``train.variants``)
+and ``evaluate.model``; a grid over a stage the driver runs once, a repeated value or a key given twice is refused
+(:func:`check_grid`) before anything runs.
+
 Ray runs locally unless ``--address`` names a cluster (``auto``: the one this machine is part of;
 ``ray://<head>:10001``: a remote head). Every trial needs the output folder, so on a cluster ``--out`` must be on
 storage all nodes share. Needs the ``ray`` extra: ``pip install "intersection-gym[ray]"``.
@@ -32,6 +36,15 @@ from intersection_gym.reproduce.metrics import over_seeds, run_metrics
 from intersection_gym.reproduce.preset import Preset, PresetError, load_preset, preset_from_dict, tomllib
 
 TRIAL_CPUS = 1  # a trial runs one training simulation (its evaluation env adds a short-lived second one)
+# What a trial takes from its grid point: the DQN run (train_run reads [train] and evaluate.model) and its TES
+# evaluation. Demonstrations, pretraining (which fixes the env's observations) and the expert's TES episodes are
+# made once from the base preset, and the variant and seeds come from --variant and run.seeds, so a grid over any
+# other key would label rows with values they were not trained with.
+GRID_SECTIONS = ("train",)
+GRID_KEYS = ("evaluate.model",)
+GRID_REFUSED = {"train.variants": "the trained variant is --variant"}
+# [train] keys only drl_gpt's runs read (training.py's _dqn_kwargs, uses_margin_loss); train.scratch is the others'
+FINETUNE_ONLY = ("train.finetune", "train.margin_weight", "train.margin")
 
 
 def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
@@ -45,8 +58,36 @@ def parse_grid(items: Sequence[str]) -> dict[str, list[Any]]:
             values = None
         if not isinstance(values, list) or not values:
             raise PresetError(f"--grid {item!r}: expected section.key=[value, ...], a non-empty TOML list")
+        if key.strip() in grid:
+            raise PresetError(f"--grid key {key.strip()!r} is given twice; expected one list of values per key")
         grid[key.strip()] = values
     return grid
+
+
+def check_grid(preset: Preset, grid: Mapping[str, Sequence[Any]], variant: str = "drl_gpt") -> list[dict[str, Any]]:
+    """Refuse a grid the trials of ``variant`` cannot honour (a key they do not use, a repeated value, a point that
+    makes an invalid preset); return its points."""
+    unused = ("train.scratch",) if variant == "drl_gpt" else FINETUNE_ONLY
+    allowed = (f"allowed: keys of {', '.join(f'[{s}]' for s in GRID_SECTIONS)} (except {', '.join(GRID_REFUSED)}) "
+               f"and {', '.join(GRID_KEYS)}")
+    for key, values in grid.items():
+        if key in GRID_REFUSED:
+            raise PresetError(f"--grid key {key!r} cannot be swept: {GRID_REFUSED[key]}; {allowed}")
+        if key.split(".")[0] not in GRID_SECTIONS and key not in GRID_KEYS:
+            raise PresetError(f"--grid key {key!r} cannot be swept: the driver makes demonstrations, pretraining "
+                              f"and the expert's reference episodes once, from the base preset; {allowed}")
+        ignored = [u for u in unused if key == u or key.startswith(u + ".")]
+        if ignored:
+            raise PresetError(f"--grid key {key!r} cannot be swept with --variant {variant}: its runs do not read "
+                              f"{ignored[0]} (train.finetune, margin and margin_weight are drl_gpt's; train.scratch "
+                              "is gpt_scratch's and mlp's)")
+        repeated = [v for i, v in enumerate(values) if v in values[:i]]
+        if repeated:  # equal points share one point folder and would be one run reported twice
+            raise PresetError(f"--grid {key!r} repeats {repeated}; expected distinct values")
+    points = grid_points(grid)
+    for point in points:
+        with_point(preset, point)
+    return points
 
 
 def grid_points(grid: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
@@ -60,10 +101,15 @@ def with_point(preset: Preset, point: Mapping[str, Any]) -> Preset:
     data = json.loads(json.dumps(preset.to_dict()))
     name = data.pop("name")
     for key, value in point.items():
+        *parents, last = parts = key.split(".")
+        if len(parts) < 2 or not all(parts):
+            raise PresetError(f"grid key {key!r} is not of the form section.key")
         node = data
-        *parents, last = key.split(".")
-        for part in parents:
+        for depth, part in enumerate(parents):
             node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                where = ".".join(parts[:depth + 1])
+                raise PresetError(f"grid key {key!r}: {where} = {node!r} is not a table")
         node[last] = value
     return preset_from_dict(data, name=name)
 
@@ -78,6 +124,7 @@ def point_folder(point: Mapping[str, Any]) -> str:
 def sweep(preset: Preset, out: Path | str, grid: Mapping[str, Sequence[Any]], *, variant: str = "drl_gpt",
           address: str | None = None, progress: bool = True, command: str | None = None) -> Path:
     """Run the trials (grid points x ``run.seeds``) on Ray Tune and write the report; return its folder."""
+    points = check_grid(preset, grid, variant)  # before the output folder, Ray or any stage
     import ray
     from ray import tune
 
@@ -92,9 +139,6 @@ def sweep(preset: Preset, out: Path | str, grid: Mapping[str, Sequence[Any]], *,
 
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    points = grid_points(grid)
-    for point in points:
-        with_point(preset, point)  # refuse a bad grid before anything runs
     check_same_preset(preset, out, force=False)  # the stages it shares with `reproduce` must match
     demos = stage_demos(preset, out, False, progress)
     stage_pretrain(preset, out, demos, True, False, progress)

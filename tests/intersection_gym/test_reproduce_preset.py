@@ -80,3 +80,56 @@ def test_dagger_needs_a_demonstrator_that_labels_any_state_and_one_step_of_conte
         load_preset("quick", ["demos.demonstrator='rbs'", "pretrain.dagger_rounds=1", "pretrain.context_length=4"])
     preset = load_preset("quick", ["demos.demonstrator='fls'", "pretrain.dagger_rounds=2"])
     assert (preset.demos.demonstrator, preset.pretrain.dagger_rounds) == ("fls", 2)
+
+
+@pytest.mark.parametrize(("override", "message"), [
+    # caught only after demonstrations and pretraining ran, or silently misbehaving, before these checks
+    ("pretrain.lr=-1", r"pretrain.lr = -1.0 is out of range; expected > 0"),
+    ("pretrain.lr=0.0", r"pretrain.lr = 0.0 is out of range; expected > 0"),
+    ("pretrain.lr=nan", r"pretrain.lr = nan is not finite"),
+    ("pretrain.lr=inf", r"pretrain.lr = inf is not finite"),
+    ("train.margin_weight=nan", r"train.margin_weight = nan is not finite"),
+    ("train.margin=inf", r"train.margin = inf is not finite"),
+    ("run.seeds=[-1]", r"run.seeds = \[-1\]: \[-1\] out of range; expected 0 <= seed <= 4294966095"),
+    ("run.seeds=[4294967000]", r"\[4294967000\] out of range; expected 0 <= seed <= 4294966095"),
+    ("run.seeds=[0, 1, 0]", r"run.seeds = \[0, 1, 0\] repeats \[0\]"),
+    ("pretrain.d_model=30", r"pretrain.d_model = 30 .*: d_model=30 must be divisible by n_heads=4"),
+    ("train.common.buffer_size=-5", r"train.common.buffer_size = -5 is refused by stable_baselines3.DQN; "
+                                    r"expected an int >= 1"),
+    ("train.common.learning_rate='abc'", r"train.common.learning_rate = 'abc' .*expected a finite number > 0"),
+    ("train.finetune.learning_rate=nan", r"train.finetune.learning_rate = nan .*expected a finite number > 0"),
+    ("train.common.gamma=1.5", r"train.common.gamma = 1.5 .*expected a finite number in \[0, 1\]"),
+    ("train.common.batch_size=2.5", r"train.common.batch_size = 2.5 .*expected an int >= 1"),
+    ("train.common.train_freq=0", r"train.common.train_freq = 0 .*expected an int >= 1 or \[int >= 1, "),
+    ("train.common.exploration_fraction=0.0", r"train.common.exploration_fraction = 0.0 .*in \(0, 1\]"),
+    ("train.scratch.gradient_steps=0", r"train.scratch.gradient_steps = 0 .*expected -1 or an int >= 1"),
+    ("train.common.verbose=1", r"\['verbose'\] that the pipeline sets itself"),
+    ("train.common.policy_kwargs=3", r"train.common.policy_kwargs = 3 .*expected a table"),
+    ("train.finetune.policy_kwargs={ q_init_scale = -1.0 }",
+     r"train.finetune.policy_kwargs.q_init_scale = -1.0 .*expected a finite number > 0"),
+    ("train.finetune.policy_kwargs={ q_init_offset = nan }",
+     r"train.finetune.policy_kwargs.q_init_offset = nan .*expected a finite number"),
+    ("train.scratch.policy_kwargs={ q_init_scale = 0.5 }",
+     r"train.scratch.policy_kwargs has key\(s\) \['q_init_scale'\] that the policy of 'mlp' .*does not take"),
+    ("evaluate.episodes=100000000", r"evaluate.episodes = 100000000 is out of range; expected at most 300000 "),
+    ("transfer.episodes=300001", r"transfer.episodes = 300001 is out of range; expected at most 300000 "),
+    ("train.eval_episodes=100001", r"train.eval_episodes = 100001 is out of range; expected at most 100000 "),
+    ("demos.episodes=700001", r"demos.episodes = 700001 is out of range; expected at most 700000 "),
+    ("pretrain.dagger_episodes=600000", r"pretrain.dagger_rounds x pretrain.dagger_episodes = 1 x 600000 "
+                                        r"needs TRS seeds up to 749999"),
+])
+def test_values_that_would_fail_or_misbehave_after_stages_ran_are_refused(override, message):
+    with pytest.raises(PresetError, match=message):
+        load_preset("quick", [override])
+
+
+def test_dqn_arguments_in_range_and_the_largest_seed_are_accepted():
+    preset = load_preset("quick", ["run.seeds=[0, 4294966095]", "train.common.train_freq=[1, 'episode']",
+                                   "train.common.gradient_steps=-1", "train.common.learning_rate=1",
+                                   "train.finetune.policy_kwargs={ q_init_scale = 2, backbone_lr_scale = 0.0 }",
+                                   "evaluate.episodes=300000", "pretrain.d_model=48"])
+    assert preset.run.seeds == (0, 4294966095) and preset.train.common["train_freq"] == [1, "episode"]
+    # without mlp the from-scratch recipe may carry GPTQPolicy arguments
+    preset = load_preset("quick", ["train.variants=['drl_gpt', 'gpt_scratch']",
+                                   "train.scratch.policy_kwargs={ freeze_backbone = true }"])
+    assert preset.train.scratch["policy_kwargs"] == {"freeze_backbone": True}
