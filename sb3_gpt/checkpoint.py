@@ -175,6 +175,10 @@ def load_checkpoint(
         if isinstance(e, CheckpointError):
             raise
         raise CheckpointError(f"{path} is not a readable safetensors file (corrupt or truncated?): {e}") from e
+    broken = [name for name, tensor in state.items() if tensor.is_floating_point() and not tensor.isfinite().all()]
+    if broken:  # NaN weights would give NaN Q-values, whose argmax is silently action 0
+        raise CheckpointError(f"{path} holds non-finite weights (NaN or inf) in {', '.join(sorted(broken)[:5])}"
+                              f"{' ...' if len(broken) > 5 else ''}: expected a trained model's finite weights")
     try:
         model = GPT(config).to(device)
     except (RuntimeError, MemoryError) as e:  # e.g. sizes too large to allocate

@@ -52,8 +52,9 @@ class ClonedPolicy:
                 deterministic: bool = True) -> tuple[np.ndarray, Any]:
         """:return: ``(actions, state)``: the greedy action(s), scalar-shaped for one observation, ``(B,)`` for a
         batch; ``state`` is returned unchanged (the model keeps no recurrent state)"""
-        obs = torch.as_tensor(np.asarray(observation, dtype=np.float32))
+        device = next(self.model.parameters()).device  # a model pretrained or loaded on a GPU stays there
+        obs = torch.as_tensor(np.asarray(observation, dtype=np.float32), device=device)
         single = self._is_single(tuple(obs.shape))
         logits = self.model(obs[None] if single else obs)
-        actions = logits[:, -1].argmax(-1).numpy()
+        actions = logits[:, -1].argmax(-1).cpu().numpy()
         return (actions[0] if single else actions), state

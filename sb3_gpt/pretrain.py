@@ -340,6 +340,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--val-fraction", type=float, default=0.3, help="held-out share of episodes (by episode)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    if not 0.0 <= args.val_fraction < 1.0:  # 1 or more would leave nothing to train on
+        parser.error(f"--val-fraction {args.val_fraction}: expected a share in [0, 1)")
 
     import minari  # optional dependency, only for this CLI
 

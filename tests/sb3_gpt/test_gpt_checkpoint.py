@@ -128,6 +128,31 @@ def test_corrupt_weights_name_the_path(saved: tuple[GPT, Path], damage: str) -> 
         load_checkpoint(directory)
 
 
+def test_non_finite_weights_are_refused(saved: tuple[GPT, Path]) -> None:
+    """A NaN weight makes every Q-value NaN, whose argmax is action 0: a checkpoint that acts without deciding."""
+    from safetensors.torch import load_file, save_file
+
+    _, directory = saved
+    path = directory / "model.safetensors"
+    state = load_file(str(path))
+    name = sorted(state)[0]
+    state[name] = torch.full_like(state[name], float("nan"))
+    save_file(state, str(path))
+    with pytest.raises(CheckpointError, match=re.escape(f"{path} holds non-finite weights (NaN or inf) in {name}")):
+        load_checkpoint(directory)
+
+
+@pytest.mark.parametrize("flag", ["vehicle_attention", "aux_next_obs"])
+def test_a_flag_that_is_not_a_bool_is_refused(saved: tuple[GPT, Path], flag: str) -> None:
+    _, directory = saved
+    path = directory / "config.json"
+    info = json.loads(path.read_text())
+    info["gpt_config"][flag] = "no"  # truthy: it would read as True
+    path.write_text(json.dumps(info))
+    with pytest.raises(CheckpointError, match=f"GPTConfig.{flag} must be true or false, got 'no'"):
+        load_checkpoint(directory)
+
+
 def test_corrupt_config_names_the_path(saved: tuple[GPT, Path]) -> None:
     _, directory = saved
     path = directory / "config.json"

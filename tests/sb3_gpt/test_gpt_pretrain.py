@@ -128,3 +128,11 @@ def test_action_weights_make_the_weighted_action_predicted_more_often(expert_epi
     for bad in ([1.0, 1.0], [1.0, 0.0, 1.0], [1.0, float("nan"), 1.0]):
         with pytest.raises(ValueError, match=r"action_weights = .*expected 3 positive finite numbers"):
             pretrain(episodes, tiny_config, epochs=1, action_weights=bad, progress=False)
+
+
+@pytest.mark.parametrize("fraction", ["1.0", "1.5", "-0.1", "nan"])
+def test_the_cli_refuses_a_held_out_share_outside_0_1(fraction, capsys) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        main(["some-dataset-v0", "out", "--val-fraction", fraction])
+    assert exit_.value.code == 2
+    assert f"--val-fraction {float(fraction)}: expected a share in [0, 1)" in capsys.readouterr().err
