@@ -39,7 +39,7 @@ def _opt(default: Any, doc: str, *, low: float | None = None, high: float | None
     return field(default=default, metadata=meta)
 
 
-@dataclass
+@dataclass(frozen=True)
 class ScenarioConfig:
     junction_type: str = _opt("priority", "SUMO junction type; in `priority` the east-west road is the major road "
                               "and the ego (from the south) must yield", choices=("priority", "right_before_left",
@@ -52,7 +52,7 @@ class ScenarioConfig:
                               low=1.0, high=90.0)
 
 
-@dataclass
+@dataclass(frozen=True)
 class TrafficConfig:
     vehicles_per_hour: Any = _opt(200.0, "background demand per approach arm: one number for every arm or a "
                                   "mapping arm -> vehicles/hour (arms north, east, south, west; an arm not named "
@@ -71,7 +71,7 @@ class TrafficConfig:
     min_gap: float = _opt(2.5, "standstill gap to the leader (m)", low=0.0)
 
 
-@dataclass
+@dataclass(frozen=True)
 class EgoConfig:
     control: str = _opt("agent", "`agent`: the action commands the ego, SUMO's safety checks and right-of-way "
                         "are off so it can collide; `sumo`: SUMO's driver model drives the ego (the expert) "
@@ -88,7 +88,7 @@ class EgoConfig:
     width: float = _opt(1.8, "vehicle width (m)", low=0.5, high=4.0)
 
 
-@dataclass
+@dataclass(frozen=True)
 class ActionConfig:
     action_set: str = _opt("default", "`default`: Discrete(3) decelerate/keep/accelerate; `with_hard_brake` "
                            "adds action 3, hard brake", choices=("default", "with_hard_brake"))
@@ -97,7 +97,7 @@ class ActionConfig:
     hard_brake: float = _opt(-4.5, "acceleration commanded by action 3 of `with_hard_brake` (m/s^2)", high=0.0)
 
 
-@dataclass
+@dataclass(frozen=True)
 class RewardConfig:
     collision: float = _opt(10.0, "w1: weight of R_collision (-1 at a collision, else 0)", low=0.0)
     efficiency: float = _opt(0.1, "w2: weight of R_efficiency = ego speed / ego.max_speed, each decision",
@@ -109,7 +109,7 @@ class RewardConfig:
                            "lane layout leaves 1.4 m to oncoming traffic", low=0.0, low_open=True)
 
 
-@dataclass
+@dataclass(frozen=True)
 class ObservationConfig:
     vehicles: int = _opt(8, "rows N of the observation: the ego plus the N-1 nearest vehicles", low=2, high=64)
     range: float = _opt(100.0, "sensing radius (m); also the position/distance normalisation", low=1.0)
@@ -117,7 +117,7 @@ class ObservationConfig:
                                high=64)
 
 
-@dataclass
+@dataclass(frozen=True)
 class SimulationConfig:
     backend: str = _opt("sumo", "`sumo`: SUMO through libsumo, in this process or a worker; `highway`: highway-env's "
                         "intersection road and IDM vehicles, in this process (see docs/backends.md for what each "
@@ -227,9 +227,13 @@ def _check_mapping(key: str, value: Any, allowed: tuple[str, ...], meta: Mapping
     return {name: float(_check_number(f"{key}.{name}", value.get(name, 0.0), meta, integer=False)) for name in allowed}
 
 
-@dataclass
+@dataclass(frozen=True)
 class IntersectionConfig:
-    """Every setting of the env, validated. Build it with :meth:`from_dict` or :meth:`updated`."""
+    """Every setting of the env, validated. Build it with :meth:`from_dict` or :meth:`updated`.
+
+    Frozen, as are its sections: a validated config cannot be made invalid by assignment (``config.scenario.
+    time_limit = -5`` raises ``FrozenInstanceError``); derive a changed one with :meth:`updated`.
+    """
 
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
     traffic: TrafficConfig = field(default_factory=TrafficConfig)
@@ -289,17 +293,18 @@ class IntersectionConfig:
             section = getattr(self, name)
             if not isinstance(section, cls):
                 raise ConfigError(f"config section {name!r} has type {type(section).__name__}; expected {cls.__name__}")
-            for f in dataclasses.fields(cls):
-                setattr(section, f.name, _check_value(f"{name}.{f.name}", f, getattr(section, f.name)))
+            for f in dataclasses.fields(cls):  # frozen: validation alone stores the normalised values
+                object.__setattr__(section, f.name, _check_value(f"{name}.{f.name}", f, getattr(section, f.name)))
         traffic_meta = {f.name: f.metadata for f in dataclasses.fields(TrafficConfig)}
         demand = self.traffic.vehicles_per_hour
         if isinstance(demand, Mapping):
-            self.traffic.vehicles_per_hour = _check_mapping("traffic.vehicles_per_hour", demand, ARMS,
-                                                            traffic_meta["vehicles_per_hour"])
+            demand = _check_mapping("traffic.vehicles_per_hour", demand, ARMS, traffic_meta["vehicles_per_hour"])
         else:
             value = _check_number("traffic.vehicles_per_hour", demand, traffic_meta["vehicles_per_hour"], False)
-            self.traffic.vehicles_per_hour = {arm: value for arm in ARMS}
-        self.traffic.turning = _check_mapping("traffic.turning", self.traffic.turning, ROUTES, {"low": 0.0})
+            demand = {arm: value for arm in ARMS}
+        object.__setattr__(self.traffic, "vehicles_per_hour", demand)
+        object.__setattr__(self.traffic, "turning", _check_mapping("traffic.turning", self.traffic.turning, ROUTES,
+                                                                   {"low": 0.0}))
         if sum(self.traffic.turning.values()) <= 0:
             raise ConfigError(f"traffic.turning = {self.traffic.turning!r}; expected at least one positive share")
         sim = self.simulation

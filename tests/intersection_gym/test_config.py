@@ -109,3 +109,14 @@ def test_docs_env_page_has_the_current_contract():
     page = (Path(__file__).parents[2] / "docs" / "env.md").read_text()
     contract = inspect.cleandoc(UnsignalisedIntersectionEnv.__doc__).replace("## ", "### ")
     assert contract in page, "docs/env.md is stale: copy the env class docstring into its Contract section"
+
+
+def test_a_validated_config_cannot_be_made_invalid_by_assignment():
+    import dataclasses
+
+    config = IntersectionConfig()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        config.scenario.time_limit = -5
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        config.traffic = None
+    assert config.updated({"time_limit": 10}).scenario.time_limit == 10.0 and config.scenario.time_limit == 60.0
