@@ -12,6 +12,10 @@ Command line (writes ``episodes.csv``, ``summary.csv`` and ``results.json`` into
 
     python -m intersection_gym.evaluation --methods rbs fls dijkstra expert --episodes 200 --first-seed 1000000 \\
         --out results/baselines
+    python -m intersection_gym.evaluation --model runs/paper/runs/drl_gpt_seed0/model.zip --model runs/paper/gpt
+
+(``--model``: a trained agent beside the baselines, on the same seeds: an SB3 DQN ``.zip`` or an sb3_gpt
+checkpoint directory.)
 
 ``expert`` is SUMO's own driver as the ego (``ego.control="sumo"``; the actions are ignored).
 """
@@ -204,15 +208,23 @@ def write_results(out_dir: Path | str, records: Mapping[str, Sequence[Mapping[st
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from intersection_gym.parallel_evaluation import DecisionMakerSpec, EvaluationJob, evaluate_jobs
+
     parser = argparse.ArgumentParser(prog="python -m intersection_gym.evaluation",
                                      description="Evaluate decision-makers on seeded episodes (Table 2 metrics).")
-    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    parser.add_argument("--methods", nargs="*", default=list(METHODS), choices=METHODS,
+                        help="baselines to evaluate (default: all; none with a bare --methods, e.g. for --model only)")
+    parser.add_argument("--model", dest="models", action="append", default=[], metavar="PATH",
+                        help="also evaluate a trained agent (repeatable): an SB3 DQN .zip (a pickle: load only your "
+                             "own files) or an sb3_gpt checkpoint directory (its greedy policy, the cloned GPT)")
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--first-seed", type=int, default=TEST_SEEDS.start,
                         help=f"first scenario seed (default: the test range TES, {TEST_SEEDS.start})")
     parser.add_argument("--junction-type", default=None, help="scenario.junction_type (default: the env's)")
     parser.add_argument("--vehicles-per-hour", type=float, default=None, help="traffic.vehicles_per_hour per arm")
     parser.add_argument("--ego-route", default=None, help="scenario.ego_route (default: random per episode)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="simulator processes (the numbers do not depend on it: each episode depends on its seed)")
     parser.add_argument("--out", default=None, help="folder for episodes.csv, summary.csv and results.json")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
@@ -220,6 +232,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--episodes must be at least 1")
     if args.first_seed < 0:
         parser.error(f"--first-seed {args.first_seed}: expected a seed >= 0")
+    if args.workers < 1:
+        parser.error(f"--workers {args.workers}: expected at least 1")
+    if not args.methods and not args.models:
+        parser.error("nothing to evaluate: give --methods or --model")
     overrides: dict[str, dict[str, Any]] = {}
     if args.junction_type:
         overrides.setdefault("scenario", {})["junction_type"] = args.junction_type
@@ -232,19 +248,54 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as error:
         parser.error(str(error))
     seeds = range(args.first_seed, args.first_seed + args.episodes)
-    records, summaries = {}, {}
-    for method in args.methods:
-        config = method_config(method, base)
-        policy = make_decision_maker(method, config)
-        records[method] = evaluate_decision_maker(policy, config, seeds, progress=not args.no_progress, desc=method)
-        summaries[method] = summarise(records[method])
+    jobs = {method: EvaluationJob(DecisionMakerSpec("baseline", name=method), method_config(method, base).to_dict(),
+                                  tuple(seeds)) for method in args.methods}
+    models: dict[str, str] = {}
+    for path in args.models:
+        try:
+            spec, observation = _agent_spec(path)
+        except ValueError as error:
+            parser.error(f"--model {path}: {error}")
+        name = Path(path).stem if Path(path).stem not in jobs else f"{Path(path).stem}_{len(jobs)}"
+        models[name] = str(Path(path).resolve())
+        jobs[name] = EvaluationJob(spec, base.updated({"observation": observation}).to_dict(), tuple(seeds))
+    records = evaluate_jobs(jobs, workers=args.workers, progress=not args.no_progress)
+    summaries = {name: summarise(episodes) for name, episodes in records.items()}
     print(markdown_table(summaries))
     if args.out:
         meta = {"command": "python -m intersection_gym.evaluation " + " ".join(argv if argv is not None else []),
-                "date": date.today().isoformat(), "seeds": [seeds.start, seeds.stop], "config": base.to_dict()}
+                "date": date.today().isoformat(), "seeds": [seeds.start, seeds.stop], "config": base.to_dict(),
+                "models": models}
         for path in write_results(args.out, records, summaries, meta):
             print(f"wrote {path}")
     return 0
+
+
+def _agent_spec(path: str) -> tuple[Any, dict[str, int]]:
+    """What ``--model path`` evaluates, and the ``observation`` settings its network takes (rows, history)."""
+    from intersection_gym.observation import FEATURES
+    from intersection_gym.parallel_evaluation import DecisionMakerSpec
+
+    location = Path(path)
+    if location.is_dir():
+        from sb3_gpt import read_checkpoint_config
+
+        gpt = read_checkpoint_config(location)["gpt_config"]
+        spec, shape = DecisionMakerSpec("cloned", path=str(location)), (gpt.context_length, gpt.n_entities,
+                                                                       gpt.n_features)
+    elif location.suffix == ".zip" and location.is_file():
+        import sb3_gpt  # noqa: F401  (registers GPTQPolicy for agents that use it)
+        from intersection_gym.training_callbacks import load_dqn
+
+        shape = load_dqn(location, device="cpu").observation_space.shape
+        spec = DecisionMakerSpec("dqn", path=str(location))
+    else:
+        raise ValueError("expected an SB3 model .zip or an sb3_gpt checkpoint directory")
+    if len(shape) not in (2, 3) or shape[-1] != len(FEATURES):
+        raise ValueError(f"its observations are {tuple(shape)}; this env's are (N, {len(FEATURES)}) or "
+                         f"(K, N, {len(FEATURES)})")
+    history = shape[0] if len(shape) == 3 else 1
+    return spec, {"history_length": int(history), "vehicles": int(shape[-2])}
 
 
 # -- internals ------------------------------------------------------------------------------------------------------

@@ -7,6 +7,9 @@ ranges below never overlap, so nothing is tuned or trained on a test episode:
   baselines' thresholds were set on :data:`TUNING_SEEDS`, a slice of it;
 - :data:`TEST_SEEDS` (TES) ``1_000_000 .. 1_299_999``: reported results only (7:3 in size, as in the paper);
 - :data:`VALIDATION_SEEDS` ``2_000_000 ..``: the learning curves during training (neither TRS nor TES).
+
+Learners reset without a seed after the first reset (SB3's vector envs do): :class:`TrainingScenarios` draws each
+training episode's seed from TRS, :class:`SuccessiveScenarios` plays seeds ``s, s + 1, ...`` after one seeded reset.
 """
 
 from __future__ import annotations
@@ -52,4 +55,25 @@ class TrainingScenarios(gym.Wrapper):
         scenario = int(self.seeds[int(self._draw.integers(len(self.seeds)))])
         observation, info = self.env.reset(seed=scenario, options=options)
         info["scenario_seed"] = scenario
+        return observation, info
+
+
+class SuccessiveScenarios(gym.Wrapper):
+    """``reset(seed=s)`` plays scenario ``s``, and each later reset without a seed the next one, ``s + 1, s + 2,
+    ...``; so an evaluation that seeds its env once (SB3's ``EvalCallback`` / ``evaluate_policy`` after
+    ``VecEnv.seed(s)``) plays exactly the episodes of ``reset(seed=s + k)``, k = 0, 1, ... (for a vector env of
+    one such env: with several, env ``i`` is seeded ``s + i`` and their sequences overlap). Before the first seeded
+    reset, a reset without a seed is the env's own. ``info["scenario_seed"]`` says which scenario an episode is.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self._next: int | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        scenario = seed if seed is not None else self._next
+        observation, info = self.env.reset(seed=scenario, options=options)
+        if scenario is not None:
+            self._next = int(scenario) + 1
+            info["scenario_seed"] = int(scenario)
         return observation, info

@@ -19,7 +19,10 @@ from intersection_gym.atomic_files import write_json
 class SeededEvalCallback(EvalCallback):
     """SB3's :class:`EvalCallback`, but every evaluation replays the same episodes: the eval env is re-seeded with
     ``eval_seed`` before each one, so success rates at different training steps are measured on the same
-    scenarios (and ``evaluations_successes`` is comparable across runs). With ``evaluate_at_start`` it also
+    scenarios (and ``evaluations_successes`` is comparable across runs). Wrap the eval env's env in
+    :class:`~intersection_gym.scenario_seeds.SuccessiveScenarios` to make those the episodes of
+    ``reset(seed=eval_seed + k)``; without it, the episodes after the first are those of the env's own random
+    stream from ``eval_seed``. With ``evaluate_at_start`` it also
     evaluates before the first update (step 0: the initial, e.g. pretrained, policy). Pass ``log_path``: SB3 keeps
     ``evaluations_timesteps`` / ``evaluations_successes`` (and writes ``evaluations.npz``) only then. With
     ``best_success_dir`` the model is saved there, as ``best_model_<step>.zip``, whenever an evaluation's success

@@ -38,7 +38,7 @@ from intersection_gym import ENV_ID
 from intersection_gym.atomic_files import replace_dir, write_json
 from intersection_gym.config import IntersectionConfig
 from intersection_gym.reproduce.preset import Preset
-from intersection_gym.scenario_seeds import VALIDATION_SEEDS, TrainingScenarios
+from intersection_gym.scenario_seeds import VALIDATION_SEEDS, SuccessiveScenarios, TrainingScenarios
 from intersection_gym.training_callbacks import (
     EpisodeOutcomeCallback,
     ResumableCheckpoint,
@@ -79,11 +79,12 @@ def train_run(preset: Preset, runs_dir: Path, checkpoint: Path, variant: str, se
     train_cfg = preset.train
     config = preset.env_config(observation={"history_length": history_length(preset, variant)})
     env = training_env(config, train_cfg.n_envs)
-    # its own SUMO (in a worker process), wrapped like the training env, as SB3's EvalCallback expects
+    # its own SUMO (in a worker process), wrapped like the training env, as SB3's EvalCallback expects; every
+    # evaluation plays validation seeds VALIDATION_SEEDS.start + k, k < eval_episodes (SuccessiveScenarios)
     if train_cfg.n_envs == 1:
-        eval_env = DummyVecEnv([lambda: Monitor(gym.make(ENV_ID, config=config))])
+        eval_env = DummyVecEnv([lambda: Monitor(SuccessiveScenarios(gym.make(ENV_ID, config=config)))])
     else:
-        eval_env = VecMonitor(DummyVecEnv([lambda: gym.make(ENV_ID, config=config)]))
+        eval_env = VecMonitor(DummyVecEnv([lambda: SuccessiveScenarios(gym.make(ENV_ID, config=config))]))
     evaluations = SeededEvalCallback(eval_env, eval_seed=VALIDATION_SEEDS.start,
                                      n_eval_episodes=train_cfg.eval_episodes,
                                      eval_freq=train_cfg.eval_every // train_cfg.n_envs, deterministic=True,

@@ -54,3 +54,36 @@ def test_training_scenarios_come_from_trs_and_follow_the_seed():
         env.close()
     assert first == again and len(set(first)) == 4
     assert all(s in TRAIN_SEEDS for s in first)
+
+
+def test_an_evaluation_seeded_once_plays_successive_scenarios():
+    """The learning curve's validation episodes are those of reset(seed=2,000,000 + k), as validation_study's."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from intersection_gym.evaluation import make_decision_maker
+    from intersection_gym.scenario_seeds import VALIDATION_SEEDS, SuccessiveScenarios
+
+    played = []
+
+    class Played(gym.Wrapper):  # outermost: sees every reset's info as SB3's auto-reset makes it
+        def reset(self, **kwargs):
+            observation, info = self.env.reset(**kwargs)
+            played.append((info.get("scenario_seed"), info["simulator_seed"]))
+            return observation, info
+
+    env = DummyVecEnv([lambda: Played(Monitor(SuccessiveScenarios(gym.make(ENV_ID, vehicles_per_hour=100))))])
+    try:
+        policy = make_decision_maker("rbs", IntersectionConfig.from_dict({"vehicles_per_hour": 100}))
+        for _ in range(2):  # as SeededEvalCallback does before each evaluation
+            env.seed(VALIDATION_SEEDS.start)
+            evaluate_policy(policy, env, n_eval_episodes=3)
+        reference = gym.make(ENV_ID, vehicles_per_hour=100)
+        expected = [(s, reference.reset(seed=s)[1]["simulator_seed"]) for s in range(VALIDATION_SEEDS.start,
+                                                                                    VALIDATION_SEEDS.start + 3)]
+        reference.close()
+    finally:
+        env.close()
+    # each evaluation: its 3 episodes, then the reset that ends the last one (the 4th scenario, never played out)
+    assert played[:3] == expected and played[4:7] == expected
