@@ -256,7 +256,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             spec, observation = _agent_spec(path)
         except ValueError as error:
             parser.error(f"--model {path}: {error}")
-        name = Path(path).stem if Path(path).stem not in jobs else f"{Path(path).stem}_{len(jobs)}"
+        location = Path(path)
+        name = location.name if location.is_dir() else f"{location.parent.name}/{location.stem}"
+        name = name if name not in jobs else f"{name}_{len(jobs)}"  # a row per --model, even for equal names
         models[name] = str(Path(path).resolve())
         jobs[name] = EvaluationJob(spec, base.updated({"observation": observation}).to_dict(), tuple(seeds))
     records = evaluate_jobs(jobs, workers=args.workers, progress=not args.no_progress)

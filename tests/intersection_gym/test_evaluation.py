@@ -114,3 +114,37 @@ def test_cli_writes_results(tmp_path, capsys):
     assert payload["meta"]["seeds"] == [TUNING_SEEDS.start, TUNING_SEEDS.start + 2]
     assert len(payload["episodes"]["rbs"]) == 2
     assert not list(tmp_path.glob("*.tmp")) and not list(tmp_path.glob(".*"))
+
+
+def test_cli_evaluates_trained_agents_beside_the_baselines(tmp_path, capsys):
+    """--model: an sb3_gpt checkpoint (its env gets the GPT's history) and an SB3 zip, on the same seeds."""
+    import gymnasium as gym
+    from stable_baselines3 import DQN
+
+    from intersection_gym import ENV_ID
+    from sb3_gpt import GPT, ClonedPolicy, GPTConfig, save_checkpoint
+
+    env = gym.make(ENV_ID, history_length=2)
+    gpt = GPT(GPTConfig(n_entities=8, n_features=12, n_actions=3, context_length=2, d_model=16, n_heads=2))
+    save_checkpoint(gpt, tmp_path / "gpt", env.observation_space, env.action_space)
+    env.close()
+    env = gym.make(ENV_ID)
+    (tmp_path / "agents").mkdir()
+    DQN("MlpPolicy", env, seed=0).save(tmp_path / "agents" / "model.zip")
+    env.close()
+    seeds = ["--episodes", "2", "--first-seed", str(TUNING_SEEDS.start)]
+    assert main(["--methods", "--model", str(tmp_path / "gpt"), "--model", str(tmp_path / "agents" / "model.zip"),
+                 *seeds, "--out", str(tmp_path / "out"), "--no-progress"]) == 0
+    assert "| gpt | 2 |" in capsys.readouterr().out
+    payload = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert list(payload["episodes"]) == ["gpt", "agents/model"]
+    config = method_config("rbs", {"history_length": 2})
+    direct = evaluate_decision_maker(ClonedPolicy(gpt), config, range(TUNING_SEEDS.start, TUNING_SEEDS.start + 2),
+                                     progress=False)
+    assert [r["actions"] for r in payload["episodes"]["gpt"]] == [r["actions"] for r in direct]
+    with pytest.raises(SystemExit):
+        main(["--methods", "--model", str(tmp_path / "missing.zip"), *seeds])
+    assert f"--model {tmp_path / 'missing.zip'}: expected an SB3 model .zip" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--methods", *seeds])
+    assert "nothing to evaluate: give --methods or --model" in capsys.readouterr().err
