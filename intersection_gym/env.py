@@ -184,9 +184,9 @@ class UnsignalisedIntersectionEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if self._backend is None:
             raise RuntimeError("reset() called on a closed env; create a new one")
+        self._done = True  # until the backend has delivered the first snapshot (also if the options are refused)
+        self._episode_config = self._config_for_episode(options)  # before seeding: refused options change nothing
         super().reset(seed=seed)
-        self._episode_config = self._config_for_episode(options)
-        self._done = True  # until the backend has delivered the first snapshot
         route = self._episode_config.scenario.ego_route
         if route == "random":
             route = ROUTES[int(self.np_random.integers(len(ROUTES)))]

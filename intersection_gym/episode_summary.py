@@ -6,6 +6,7 @@ import math
 from dataclasses import asdict, dataclass, field
 
 SUDDEN_BRAKE_THRESHOLD = -4.0  # m/s^2: a decision whose ego acceleration is at or below this is a sudden brake
+_ROUNDING = 1e-9  # m/s^2: a commanded -4 realised as -3.9999999999999996 (speed differences / dt) still counts
 
 
 @dataclass
@@ -16,7 +17,9 @@ class EpisodeSummary:
     :param travel_time: simulated seconds from insertion to the end of the episode.
     :param min_gap: smallest approximate bumper gap (m) to any vehicle over the decisions (``inf`` if the road
         was empty throughout); ``mean_gap`` averages it over decisions with a vehicle present.
-    :param sudden_brakes: decisions whose ego acceleration was at or below ``SUDDEN_BRAKE_THRESHOLD``.
+    :param sudden_brakes: decisions whose ego acceleration was at or below ``SUDDEN_BRAKE_THRESHOLD``: the
+        acceleration the simulator reports at the decision's end (over its last simulator step; the agent's
+        commands hold for the whole decision, SUMO's driver as the expert may brake harder in part of one).
     """
 
     outcome: str
@@ -58,6 +61,6 @@ class EpisodeRecorder:
             episode_return=float(self.episode_return), min_gap=min(finite_gaps, default=math.inf),
             mean_gap=sum(finite_gaps) / len(finite_gaps) if finite_gaps else math.inf,
             mean_speed=sum(self.speeds) / len(self.speeds) if self.speeds else 0.0,
-            sudden_brakes=sum(a <= SUDDEN_BRAKE_THRESHOLD for a in self.accelerations),
+            sudden_brakes=sum(a <= SUDDEN_BRAKE_THRESHOLD + _ROUNDING for a in self.accelerations),
             max_deceleration=float(max(0.0, -min(self.accelerations, default=0.0))),
         )

@@ -1,4 +1,4 @@
-"""Evaluation of decision-makers on seeded episodes: the paper's Table 2 metrics (see DESIGN.md section 8).
+"""Evaluation of decision-makers on seeded episodes: the paper's Table 2 metrics (docs/reproduction.md, "Metrics").
 
 :func:`evaluate_decision_maker` runs one episode per seed (``env.reset(seed=s)``) with any object that has SB3's
 ``predict`` and returns one record per episode: the env's ``info["episode_summary"]`` plus the seed, the ego's
@@ -151,8 +151,8 @@ def summarise(records: Sequence[Mapping[str, Any]]) -> dict[str, float]:
     out["travel_time_mean"] = statistics.fmean(times) if times else math.nan
     out["travel_time_std"] = statistics.pstdev(times) if len(times) > 1 else (0.0 if times else math.nan)
     out["sudden_brakes"] = int(sum(int(r["sudden_brakes"]) for r in records))
-    for key in ("min_gap", "mean_gap"):
-        finite = [float(r[key]) for r in records if math.isfinite(float(r[key]))]
+    for key in ("min_gap", "mean_gap"):  # None: an inf gap read back from results.json (JSON has no inf)
+        finite = [float(r[key]) for r in records if r[key] is not None and math.isfinite(float(r[key]))]
         out[f"{key}_mean"] = statistics.fmean(finite) if finite else math.nan
     out["episode_return_mean"] = statistics.fmean(float(r["episode_return"]) for r in records)
     latencies = [ms for r in records for ms in r.get("predict_ms", ())]
@@ -170,13 +170,17 @@ def markdown_table(summaries: Mapping[str, Mapping[str, float]]) -> str:
     rows = ["| method | episodes | success (%) | collision (%) | timeout (%) | travel time (s) | sudden brakes | "
             "mean min gap (m) | predict p50 / p99 (ms) | episodes/s |",
             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    def number(value: float, digits: int) -> str:  # "-" where there is nothing to average (no success, no vehicle)
+        return "-" if value is None or math.isnan(value) else f"{value:.{digits}f}"
+
     for method, s in summaries.items():
         rates = [f"{100 * s[f'{o}_rate']:.1f} ± {100 * s[f'{o}_rate_se']:.1f}" for o in OUTCOMES]
         latency = (f"{s['predict_ms_p50']:.3f} / {s['predict_ms_p99']:.3f}" if "predict_ms_p50" in s else "-")
         speed = f"{s['episodes_per_s']:.1f}" if "episodes_per_s" in s else "-"
-        rows.append(f"| {method} | {s['episodes']} | {' | '.join(rates)} | {s['travel_time_mean']:.2f} ± "
-                    f"{s['travel_time_std']:.2f} | {s['sudden_brakes']} | {s['min_gap_mean']:.2f} | {latency} | "
-                    f"{speed} |")
+        travel = (number(s["travel_time_mean"], 2) if math.isnan(s["travel_time_mean"])
+                  else f"{s['travel_time_mean']:.2f} ± {s['travel_time_std']:.2f}")
+        rows.append(f"| {method} | {s['episodes']} | {' | '.join(rates)} | {travel} | {s['sudden_brakes']} | "
+                    f"{number(s['min_gap_mean'], 2)} | {latency} | {speed} |")
     return "\n".join(rows)
 
 

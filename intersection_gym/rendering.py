@@ -13,12 +13,14 @@ BACKGROUND_CAR, EGO_CAR, CRASHED_CAR, TEXT = (70, 120, 230), (230, 40, 40), (255
 
 
 class TopDownRenderer:
-    """Draws snapshots as ``(size, size, 3)`` uint8 RGB arrays of the ``view_radius`` metres around the junction."""
+    """Draws snapshots as ``(size, size, 3)`` uint8 RGB arrays of the ``view_radius`` metres around the junction
+    (default: the whole arms, so that the ego is in the picture from its insertion at the start of its arm)."""
 
-    def __init__(self, geometry: IntersectionGeometry, size: int = 400, view_radius: float = 60.0) -> None:
+    def __init__(self, geometry: IntersectionGeometry, size: int = 400, view_radius: float | None = None) -> None:
         self.geometry = geometry
         self.size = size
-        self.scale = size / (2.0 * min(view_radius, geometry.arm_length))  # pixels per metre
+        radius = geometry.arm_length if view_radius is None else min(view_radius, geometry.arm_length)
+        self.scale = size / (2.0 * radius)  # pixels per metre
         self._background = self._draw_roads()
 
     def _to_pixels(self, points: np.ndarray) -> list[tuple[float, float]]:

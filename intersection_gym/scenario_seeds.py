@@ -1,4 +1,4 @@
-"""Scenario seeds: which episodes are for training, for validation and for testing (DESIGN.md section 8).
+"""Scenario seeds: which episodes are for training, for validation and for testing (docs/reproduction.md, "Seeds").
 
 An episode is fixed by its seed: ``env.reset(seed=s)`` draws the ego's route and SUMO's seed from ``s``. The
 ranges below never overlap, so nothing is tuned or trained on a test episode:

@@ -99,6 +99,11 @@ class ProcessBackend(Backend):
             self._closed = True
             self._stop()
 
+    def __getstate__(self) -> dict:
+        from intersection_gym.backends.sumo_backend import COPY_REFUSED
+
+        raise TypeError(COPY_REFUSED)  # the worker process and its pipe cannot be copied
+
     # -- internals --------------------------------------------------------------------------------------------
     def _start(self) -> None:
         context = mp.get_context("spawn")

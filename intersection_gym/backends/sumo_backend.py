@@ -48,6 +48,11 @@ _SSM_MEASURES = {"minTTC": math.inf, "maxDRAC": 0.0, "minPET": math.inf}
 _claim: tuple[int, int] | None = None  # (pid, id(session)) of the backend that owns this process's libsumo
 
 
+COPY_REFUSED = ("a SUMO-backed env cannot be copied or pickled: its simulation lives in libsumo (or a worker "
+                "process), not in the Python object; make another with gym.make(ENV_ID, "
+                "config=env.unwrapped.config), and pickle the config if needed")
+
+
 class LibsumoInUseError(BackendError):
     """This process's single libsumo simulation already belongs to another live env."""
 
@@ -155,6 +160,10 @@ class SumoBackend(Backend):
     def close(self) -> None:
         self._release()
 
+    def __getstate__(self) -> dict:
+        # a copy would share this process's one libsumo simulation with the original (and its claim and files)
+        raise TypeError(COPY_REFUSED)
+
     # -- internals --------------------------------------------------------------------------------------------
     def _load(self, seed: int) -> None:
         config = self.config
@@ -191,7 +200,10 @@ class SumoBackend(Backend):
         waited = 0.0
         while EGO_ID not in libsumo.simulation.getDepartedIDList():
             if waited > MAX_INSERTION_WAIT:
-                raise BackendError(f"the ego could not be inserted within {MAX_INSERTION_WAIT} s: its arm is jammed")
+                raise BackendError(
+                    f"the ego could not be inserted within {MAX_INSERTION_WAIT} s: its arm is jammed (traffic."
+                    f"vehicles_per_hour = {config.traffic.vehicles_per_hour}; the same seed jams again: at 1200 "
+                    "per arm 5 of 40 seeds do, at 800 none of 40, see docs/backends.md)")
             libsumo.simulationStep()
             waited += config.simulation.step_length
         depart_pos = libsumo.vehicle.getLanePosition(EGO_ID)
@@ -211,10 +223,10 @@ class SumoBackend(Backend):
         ego_values = others.pop(EGO_ID, None)
         if ego_values:
             ego = self._ego_state(ego_values)
-        else:  # the ego arrived and left the simulation during the last substep: its state one substep before
+        else:  # the ego arrived and left the simulation during the last substep: its state one substep before,
+            # the others' now (as the highway backend shows them at arrival)
             ego = self._ego_state(self._ego_values)
             ego.route_progress = ego.route_length
-            others = {}
         ssm = {}
         if self.config.simulation.ssm:
             ssm = self._ssm() if ego_values else self._last_ssm

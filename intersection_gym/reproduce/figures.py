@@ -50,12 +50,15 @@ def episode_return_curves(path: Path, returns: Mapping[str, Sequence[float]], wi
     """Figure 8: each method's return (cumulative reward) per episode, over the evaluation episodes in seed
     order, as a moving average of ``window`` episodes."""
     fig, ax = plt.subplots(figsize=(8, 4))
+    widths = set()
     for method, values in returns.items():
         values = np.asarray(values, dtype=float)
-        w = max(1, min(window, len(values)))
+        w = max(1, min(window, len(values)))  # fewer episodes than the window: over all of them
+        widths.add(w)
         smooth = np.convolve(values, np.ones(w) / w, mode="valid")
         ax.plot(np.arange(w - 1, len(values)), smooth, label=method)
-    ax.set(xlabel="evaluation episode (TES, seed order)", ylabel=f"episode return (moving mean of {window})")
+    shown = "/".join(str(w) for w in sorted(widths)) or str(window)
+    ax.set(xlabel="evaluation episode (TES, seed order)", ylabel=f"episode return (moving mean of {shown})")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()

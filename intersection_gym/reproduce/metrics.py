@@ -1,4 +1,4 @@
-"""The report's metrics (the paper's Table 2, DESIGN.md section 8), from per-episode evaluation records.
+"""The report's metrics (the paper's Table 2; docs/reproduction.md, "Metrics"), from per-episode evaluation records.
 
 Definitions, each tested on hand-made episodes in ``tests/intersection_gym/test_reproduce_metrics.py``:
 
@@ -85,15 +85,22 @@ def run_metrics(records: Sequence[Mapping[str, Any]],
 
 
 def over_seeds(per_seed: Sequence[Mapping[str, float]]) -> dict[str, float]:
-    """Mean and population std over training seeds of each metric (``<key>`` and ``<key>_std``); ``seeds`` is how
-    many. NaN values (e.g. no successful episode for a travel time) are left out of a key's mean."""
+    """Mean and population std (``ddof = 0``) over training seeds of each metric (``<key>`` and ``<key>_std``);
+    ``seeds`` is how many. NaN values (e.g. no successful episode for a travel time) are left out of a key's mean
+    and std, and then ``<key>_runs`` says over how many seeds they are; a std over one of several seeds is NaN
+    (no spread was measured), over a single seed 0."""
     if not per_seed:
         raise ValueError("no runs to summarise")
     out: dict[str, float] = {"seeds": len(per_seed)}
     for key in per_seed[0]:
         values = [float(m[key]) for m in per_seed if not math.isnan(float(m[key]))]
         out[key] = statistics.fmean(values) if values else math.nan
-        out[f"{key}_std"] = statistics.pstdev(values) if len(values) > 1 else 0.0 if values else math.nan
+        if len(values) > 1:
+            out[f"{key}_std"] = statistics.pstdev(values)
+        else:
+            out[f"{key}_std"] = 0.0 if values and len(per_seed) == 1 else math.nan
+        if len(values) < len(per_seed):
+            out[f"{key}_runs"] = len(values)
     return out
 
 

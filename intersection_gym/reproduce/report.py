@@ -102,7 +102,8 @@ def write_csv(path: Path, rows: Sequence[Mapping[str, Any]]) -> Path:
     fields = list(dict.fromkeys(k for r in rows for k in r))
     writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
     writer.writeheader()
-    writer.writerows(rows)
+    # a table in a cell (e.g. training's evaluated_model) as JSON, which a CSV reader can parse back
+    writer.writerows({k: json.dumps(v) if isinstance(v, Mapping) else v for k, v in r.items()} for r in rows)
     return write_text(path, buffer.getvalue())
 
 
@@ -111,8 +112,14 @@ def _cell(m: Mapping[str, float], key: str, scale: float, digits: int) -> str:
     if value is None or math.isnan(value):
         return "-"
     text = f"{scale * value:.{digits}f}"
-    if m.get("seeds", 1) > 1:
-        text += f" ± {scale * m[f'{key}_std']:.{digits}f}"
+    seeds = m.get("seeds", 1)
+    if seeds > 1:
+        std = m.get(f"{key}_std", math.nan)
+        if std is not None and not math.isnan(std):
+            text += f" ± {scale * std:.{digits}f}"
+        runs = m.get(f"{key}_runs", seeds)
+        if runs < seeds:  # some seeds had no value (e.g. no success for a travel time)
+            text += f" ({runs} of {seeds} runs)"
     return text
 
 
@@ -214,8 +221,8 @@ def _markdown(preset: Preset, meta: Mapping[str, Any], tables: Mapping[str, Any]
              f"Versions: {', '.join(f'{k} {v}' for k, v in meta['versions'].items())}", "",
              f"Scenario seeds: TRS = the first {e.episodes} training seeds (0..), TES = the first {e.episodes} test "
              f"seeds (1,000,000..); DQN trained on TRS scenarios with seeds {list(preset.run.seeds)}. `a ± b` is the "
-             "mean ± std over training seeds (rows with one run show the value). ADE/FDE against the expert's "
-             "trajectory in the same scenario.", ""]
+             "mean ± population std (ddof = 0) over training seeds (rows with one run show the value). ADE/FDE "
+             "against the expert's trajectory in the same scenario.", ""]
     for split in SPLITS:
         lines += [f"## Table 2 analogue: {split.upper()}", "",
                   *markdown_table(tables["eval"].get(split, {}), table2, TABLE2_COLUMNS), ""]
@@ -251,6 +258,8 @@ def _markdown(preset: Preset, meta: Mapping[str, Any], tables: Mapping[str, Any]
         lines.append(f"| {r['variant']}_seed{r['seed']} | {r['steps']} | {speed} | {r['train_episodes']} | "
                      f"{r['train_collisions_total']} | {r['eval_success'][0]:.2f} -> {r['eval_success'][-1]:.2f} | "
                      f"{r['resumed_at'] or '-'} |")
+    which = ("the first TES episode it completes" if clip["outcome"] == "success"
+             else "it completes no TES episode: the first one")
     lines += ["", "## Figures", "",
               "Learning curves (validation success on the same validation seeds; collisions during training):", "",
               "![learning curves](learning_curves.png)", "",
@@ -260,7 +269,7 @@ def _markdown(preset: Preset, meta: Mapping[str, Any], tables: Mapping[str, Any]
               "Figure 8 analogue, return per episode:", "", "![episode return](fig8_episode_return.png)", "",
               "Figure 9 analogue, mean gap and speed along the route (TES):", "", "![heatmaps](fig9_heatmaps.png)",
               "", f"The trained agent ({clip['run']}) on TES seed {clip['seed']} ({clip['outcome']}, "
-              f"{clip['decisions']} decisions; the first TES episode it completes): `crossing.gif`", "",
+              f"{clip['decisions']} decisions; {which}): `crossing.gif`", "",
               "![filmstrip](filmstrip.png)", "",
               "Files: `table2.csv`, `table3.csv`, `transfer.csv`, `training.csv`, `results.json` (everything above)."]
     return "\n".join(lines) + "\n"

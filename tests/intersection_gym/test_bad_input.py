@@ -82,3 +82,18 @@ def test_unknown_render_mode_and_config_key():
         gym.make("UnsignalisedIntersection-v0", render_mode="ansi")
     with pytest.raises(ConfigError, match="unknown config key 'vehicle_per_hour'"):
         gym.make("UnsignalisedIntersection-v0", vehicle_per_hour=100)
+
+
+def test_a_refused_reset_ends_the_running_episode_and_keeps_the_seed_stream(env):
+    env.reset(seed=0)
+    env.step(1)
+    with pytest.raises(ConfigError):
+        env.reset(seed=1, options={"ego_route": "backwards"})
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.step(1)  # not the old episode going on
+    _, info = env.reset(seed=1)
+    fresh = UnsignalisedIntersectionEnv()
+    try:
+        assert info["simulator_seed"] == fresh.reset(seed=1)[1]["simulator_seed"]
+    finally:
+        fresh.close()

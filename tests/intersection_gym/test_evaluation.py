@@ -68,6 +68,12 @@ def test_markdown_table_and_result_files(tmp_path):
     assert payload["episodes"]["rbs"][3]["min_gap"] is None
     assert payload["episodes"]["rbs"][0]["trajectory"] == [[0.0, 0.0], [1.0, 2.0]]
     assert list(csv.DictReader(paths[1].open()))[0]["method"] == "rbs"
+    assert summarise(payload["episodes"]["rbs"]) == summaries["rbs"]  # records read back summarise the same
+
+
+def test_markdown_table_shows_a_dash_where_there_is_nothing_to_average():
+    table = markdown_table({"rbs": summarise([record("collision", 2.0, min_gap=math.inf, mean_gap=math.inf)])})
+    assert "nan" not in table and "| 0.0 ± 0.0 | 100.0 ± 0.0 | 0.0 ± 0.0 | - | 0 | - |" in table
 
 
 def test_seed_ranges_are_disjoint():
@@ -148,3 +154,16 @@ def test_cli_evaluates_trained_agents_beside_the_baselines(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["--methods", *seeds])
     assert "nothing to evaluate: give --methods or --model" in capsys.readouterr().err
+
+
+def test_a_commanded_minus_4_counts_as_a_sudden_brake_despite_rounding():
+    """From 13 m/s at -4 m/s^2 per 0.5 s decision: six full decisions of -4 (realised as -4 +- 1e-15), then -2."""
+    config = method_config("rbs", {"action": {"decelerate": -4.0}, "ego": {"initial_speed": 13.0},
+                                   "vehicles_per_hour": 0})
+
+    class AlwaysBrake:
+        def predict(self, observation, state=None, episode_start=None, deterministic=True):
+            return np.int64(0), state
+
+    record_ = evaluate_decision_maker(AlwaysBrake(), config, [5], progress=False)[0]
+    assert record_["outcome"] == "timeout" and record_["sudden_brakes"] == 6

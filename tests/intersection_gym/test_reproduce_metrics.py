@@ -77,4 +77,18 @@ def test_over_seeds_is_the_mean_and_population_std():
     out = over_seeds([{"success_rate": 0.8, "ade": math.nan}, {"success_rate": 1.0, "ade": 2.0}])
     assert out["seeds"] == 2
     assert out["success_rate"] == pytest.approx(0.9) and out["success_rate_std"] == pytest.approx(0.1)
-    assert out["ade"] == 2.0 and out["ade_std"] == 0.0  # the NaN seed is left out
+    # the NaN seed is left out: a mean over one of two seeds, no spread measured, and the count says so
+    assert out["ade"] == 2.0 and math.isnan(out["ade_std"]) and out["ade_runs"] == 1
+    assert "success_rate_runs" not in out
+    single = over_seeds([{"ade": 2.0}])
+    assert single["ade_std"] == 0.0 and "ade_runs" not in single
+
+
+def test_a_cell_shows_the_spread_and_how_many_runs_a_mean_is_over():
+    from intersection_gym.reproduce.report import _cell
+
+    out = over_seeds([{"travel_time": math.nan}, {"travel_time": math.nan}, {"travel_time": 12.0}])
+    assert _cell(out, "travel_time", 1.0, 2) == "12.00 (1 of 3 runs)"
+    out = over_seeds([{"travel_time": math.nan}, {"travel_time": 11.0}, {"travel_time": 13.0}])
+    assert _cell(out, "travel_time", 1.0, 2) == "12.00 ± 1.00 (2 of 3 runs)"
+    assert _cell(over_seeds([{"travel_time": math.nan}]), "travel_time", 1.0, 2) == "-"

@@ -123,3 +123,24 @@ def test_a_worker_does_not_outlive_its_env_process(how, tmp_path):
         if owner.poll() is None:
             owner.kill()
             owner.wait()
+
+
+def test_copying_or_pickling_a_sumo_env_is_refused_clearly():
+    """A copy would share this process's one libsumo simulation (or the worker) with the original."""
+    import copy
+    import pickle
+
+    first = gym.make("UnsignalisedIntersection-v0")  # in this process
+    second = gym.make("UnsignalisedIntersection-v0")  # in a worker
+    try:
+        for env in (first, second):
+            for duplicate in (copy.deepcopy, pickle.dumps):
+                with pytest.raises(TypeError, match="a SUMO-backed env cannot be copied or pickled"):
+                    duplicate(env)
+        highway = gym.make("UnsignalisedIntersection-v0", backend="highway")
+        highway.reset(seed=0)
+        twin = copy.deepcopy(highway)  # pure Python: an independent copy
+        assert twin.step(2)[0].tolist() == highway.step(2)[0].tolist()
+    finally:
+        first.close()
+        second.close()
