@@ -231,8 +231,10 @@ def _check_mapping(key: str, value: Any, allowed: tuple[str, ...], meta: Mapping
 class IntersectionConfig:
     """Every setting of the env, validated. Build it with :meth:`from_dict` or :meth:`updated`.
 
-    Frozen, as are its sections: a validated config cannot be made invalid by assignment (``config.scenario.
-    time_limit = -5`` raises ``FrozenInstanceError``); derive a changed one with :meth:`updated`.
+    Frozen, as are its sections: a validated field cannot be reassigned (``config.scenario.time_limit = -5`` raises
+    ``FrozenInstanceError``); derive a changed config with :meth:`updated`. The two mappings
+    (``traffic.vehicles_per_hour``, ``traffic.turning``) are plain dicts, for pickling and JSON: change them
+    through :meth:`updated` too.
     """
 
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)

@@ -249,11 +249,11 @@ class UnsignalisedIntersectionEnv(gym.Env):
         return self._observation(), reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
+        if self._backend is None:
+            raise RuntimeError("render() called on a closed env; create a new one")
         if self.render_mode is None:
             gym.logger.warn("render() called without render_mode; create the env with render_mode='rgb_array'")
             return None
-        if self._backend is None:
-            raise RuntimeError("render() called on a closed env; create a new one")
         if self._snapshot is None:
             raise RuntimeError("render() called before reset()")
         if self._renderer is None:

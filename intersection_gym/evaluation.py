@@ -170,14 +170,15 @@ def markdown_table(summaries: Mapping[str, Mapping[str, float]]) -> str:
     rows = ["| method | episodes | success (%) | collision (%) | timeout (%) | travel time (s) | sudden brakes | "
             "mean min gap (m) | predict p50 / p99 (ms) | episodes/s |",
             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
-    def number(value: float, digits: int) -> str:  # "-" where there is nothing to average (no success, no vehicle)
+
+    def number(value: float | None, digits: int) -> str:  # "-" where there is nothing to average (no success, ...)
         return "-" if value is None or math.isnan(value) else f"{value:.{digits}f}"
 
     for method, s in summaries.items():
         rates = [f"{100 * s[f'{o}_rate']:.1f} ± {100 * s[f'{o}_rate_se']:.1f}" for o in OUTCOMES]
         latency = (f"{s['predict_ms_p50']:.3f} / {s['predict_ms_p99']:.3f}" if "predict_ms_p50" in s else "-")
         speed = f"{s['episodes_per_s']:.1f}" if "episodes_per_s" in s else "-"
-        travel = (number(s["travel_time_mean"], 2) if math.isnan(s["travel_time_mean"])
+        travel = (number(s["travel_time_mean"], 2) if number(s["travel_time_mean"], 2) == "-"
                   else f"{s['travel_time_mean']:.2f} ± {s['travel_time_std']:.2f}")
         rows.append(f"| {method} | {s['episodes']} | {' | '.join(rates)} | {travel} | {s['sudden_brakes']} | "
                     f"{number(s['min_gap_mean'], 2)} | {latency} | {speed} |")
@@ -257,14 +258,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     models: dict[str, str] = {}
     for path in args.models:
         try:
-            spec, observation = _agent_spec(path)
-        except ValueError as error:
+            spec, env_settings = _agent_spec(path)
+        except (ValueError, OSError) as error:  # CheckpointError is a ValueError
             parser.error(f"--model {path}: {error}")
         location = Path(path)
         name = location.name if location.is_dir() else f"{location.parent.name}/{location.stem}"
         name = name if name not in jobs else f"{name}_{len(jobs)}"  # a row per --model, even for equal names
         models[name] = str(Path(path).resolve())
-        jobs[name] = EvaluationJob(spec, base.updated({"observation": observation}).to_dict(), tuple(seeds))
+        jobs[name] = EvaluationJob(spec, base.updated(env_settings).to_dict(), tuple(seeds))
     records = evaluate_jobs(jobs, workers=args.workers, progress=not args.no_progress)
     summaries = {name: summarise(episodes) for name, episodes in records.items()}
     print(markdown_table(summaries))
@@ -277,8 +278,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def _agent_spec(path: str) -> tuple[Any, dict[str, int]]:
-    """What ``--model path`` evaluates, and the ``observation`` settings its network takes (rows, history)."""
+def _agent_spec(path: str) -> tuple[Any, dict[str, dict[str, Any]]]:
+    """What ``--model path`` evaluates, and the env settings its network takes: observation rows and history, and
+    the action set (3 actions: the default, 4: ``with_hard_brake``)."""
     from intersection_gym.observation import FEATURES
     from intersection_gym.parallel_evaluation import DecisionMakerSpec
 
@@ -289,19 +291,25 @@ def _agent_spec(path: str) -> tuple[Any, dict[str, int]]:
         gpt = read_checkpoint_config(location)["gpt_config"]
         spec, shape = DecisionMakerSpec("cloned", path=str(location)), (gpt.context_length, gpt.n_entities,
                                                                        gpt.n_features)
+        actions = gpt.n_actions
     elif location.suffix == ".zip" and location.is_file():
         import sb3_gpt  # noqa: F401  (registers GPTQPolicy for agents that use it)
         from intersection_gym.training_callbacks import load_dqn
 
-        shape = load_dqn(location, device="cpu").observation_space.shape
+        agent = load_dqn(location, device="cpu")
+        shape, actions = agent.observation_space.shape, int(agent.action_space.n)
         spec = DecisionMakerSpec("dqn", path=str(location))
     else:
         raise ValueError("expected an SB3 model .zip or an sb3_gpt checkpoint directory")
     if len(shape) not in (2, 3) or shape[-1] != len(FEATURES):
         raise ValueError(f"its observations are {tuple(shape)}; this env's are (N, {len(FEATURES)}) or "
                          f"(K, N, {len(FEATURES)})")
+    action_sets = {3: "default", 4: "with_hard_brake"}
+    if actions not in action_sets:
+        raise ValueError(f"it chooses among {actions} actions; this env has 3 (default) or 4 (with_hard_brake)")
     history = shape[0] if len(shape) == 3 else 1
-    return spec, {"history_length": int(history), "vehicles": int(shape[-2])}
+    return spec, {"observation": {"history_length": int(history), "vehicles": int(shape[-2])},
+                  "action": {"action_set": action_sets[actions]}}
 
 
 # -- internals ------------------------------------------------------------------------------------------------------

@@ -180,15 +180,17 @@ class GPTQPolicy(DQNPolicy):
 def gpt_policy_kwargs(checkpoint: str | os.PathLike[str], **kwargs: Any) -> dict[str, Any]:
     """``policy_kwargs`` for ``DQN("GPTQPolicy", ...)`` from a checkpoint, with its architecture included.
 
-    Reads only ``config.json``. Because the architecture is in the kwargs (which SB3 saves in the model zip),
-    ``DQN.load`` can rebuild the policy when the checkpoint directory no longer exists.
+    Loads the checkpoint once, so that a damaged one (unreadable, non-finite weights) raises here, for the new
+    agent these kwargs are for. Because the architecture is in the kwargs (which SB3 saves in the model zip),
+    ``DQN.load`` can rebuild the policy later when the checkpoint directory is gone, damaged or overwritten.
 
     :param checkpoint: a checkpoint directory
     :param kwargs: other :class:`GPTQPolicy` arguments (``backbone_lr_scale``, ``freeze_backbone``, ...)
     :return: ``{"gpt_checkpoint": absolute path, "gpt_config": dict, **kwargs}``
+    :raises CheckpointError: if the checkpoint cannot be loaded
     """
-    config = read_checkpoint_config(checkpoint)["gpt_config"]
-    return {"gpt_checkpoint": str(Path(checkpoint).resolve()), "gpt_config": asdict(config), **kwargs}
+    model, _ = load_checkpoint(checkpoint)
+    return {"gpt_checkpoint": str(Path(checkpoint).resolve()), "gpt_config": asdict(model.config), **kwargs}
 
 
 def as_gpt_config(config: GPTConfig | dict[str, Any]) -> GPTConfig:

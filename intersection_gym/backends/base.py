@@ -8,6 +8,11 @@ from intersection_gym.config import IntersectionConfig
 from intersection_gym.geometry import IntersectionGeometry
 from intersection_gym.snapshot import WorldSnapshot
 
+# What a SUMO-backed backend says to copy / pickle (the simulation is not in the Python object).
+COPY_REFUSED = ("a SUMO-backed env cannot be copied or pickled: its simulation lives in libsumo (or a worker "
+                "process), not in the Python object; make another with gym.make(ENV_ID, "
+                "config=env.unwrapped.config), and pickle the config if needed")
+
 
 class BackendError(RuntimeError):
     """The simulator failed or cannot do what was asked."""

@@ -14,13 +14,14 @@ a backend garbage-collected without ``close()`` ends its worker and removes the 
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import shutil
 import tempfile
 import traceback
 import weakref
-from typing import Any
+from typing import Any, NoReturn
 
-from intersection_gym.backends.base import Backend, BackendError
+from intersection_gym.backends.base import COPY_REFUSED, Backend, BackendError
 from intersection_gym.config import IntersectionConfig
 from intersection_gym.snapshot import WorldSnapshot
 
@@ -49,8 +50,11 @@ def _serve(connection: Any, backend_class: type[Backend], config: IntersectionCo
         shutil.rmtree(tmpdir, ignore_errors=True)
 
 
-def _stop_worker(process: mp.process.BaseProcess, connection: Any, tmpdir: str) -> None:
-    """End a worker (it exits by itself after ``close`` or at the end of the pipe) and remove its files."""
+def _stop_worker(owner: int, process: mp.process.BaseProcess, connection: Any, tmpdir: str) -> None:
+    """End a worker (it exits by itself after ``close`` or at the end of the pipe) and remove its files; in a
+    process forked from ``owner`` (the worker's parent) nothing: the worker is not its child."""
+    if os.getpid() != owner:
+        return
     connection.close()
     process.join(timeout=5)
     if process.is_alive():
@@ -99,9 +103,7 @@ class ProcessBackend(Backend):
             self._closed = True
             self._stop()
 
-    def __getstate__(self) -> dict:
-        from intersection_gym.backends.sumo_backend import COPY_REFUSED
-
+    def __getstate__(self) -> NoReturn:
         raise TypeError(COPY_REFUSED)  # the worker process and its pipe cannot be copied
 
     # -- internals --------------------------------------------------------------------------------------------
@@ -111,11 +113,19 @@ class ProcessBackend(Backend):
         self._connection, child = context.Pipe()
         self._process = context.Process(target=_serve, args=(child, self._backend_class, self._config, self._tmpdir),
                                         daemon=True, name=f"intersection_gym-{self._backend_class.__name__}")
-        self._process.start()
+        try:
+            self._process.start()
+        except BaseException:
+            self._connection.close()
+            child.close()
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+            self._process = None
+            raise
         self._pid = self._process.pid
         child.close()
         # on _stop(), or when this backend is garbage-collected without close(): not keeping it alive
-        self._stop_this_worker = weakref.finalize(self, _stop_worker, self._process, self._connection, self._tmpdir)
+        self._stop_this_worker = weakref.finalize(self, _stop_worker, os.getpid(), self._process, self._connection,
+                                                  self._tmpdir)
         self._in_flight: str | None = "start"
         try:
             self.geometry = self._receive("start")

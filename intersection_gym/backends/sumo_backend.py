@@ -21,12 +21,13 @@ import tempfile
 import weakref
 from importlib import resources
 from pathlib import Path
+from typing import NoReturn
 from xml.etree import ElementTree
 
 import libsumo
 import numpy as np
 
-from intersection_gym.backends.base import Backend, BackendError
+from intersection_gym.backends.base import COPY_REFUSED, Backend, BackendError
 from intersection_gym.backends.sumo_demand import EGO_TYPE, ego_route_id, write_routes
 from intersection_gym.config import IntersectionConfig
 from intersection_gym.geometry import EGO_ENTRY_ARM, EGO_EXIT_ARM, IntersectionGeometry
@@ -48,11 +49,6 @@ _SSM_MEASURES = {"minTTC": math.inf, "maxDRAC": 0.0, "minPET": math.inf}
 _claim: tuple[int, int] | None = None  # (pid, id(session)) of the backend that owns this process's libsumo
 
 
-COPY_REFUSED = ("a SUMO-backed env cannot be copied or pickled: its simulation lives in libsumo (or a worker "
-                "process), not in the Python object; make another with gym.make(ENV_ID, "
-                "config=env.unwrapped.config), and pickle the config if needed")
-
-
 class LibsumoInUseError(BackendError):
     """This process's single libsumo simulation already belongs to another live env."""
 
@@ -66,8 +62,10 @@ class _Session:
 
     def release(self) -> None:
         global _claim
+        if self.claim[0] != os.getpid():  # a forked child's copy: the simulation and files are its parent's
+            return
         try:
-            if self.started and self.claim[0] == os.getpid():  # a forked child must not close its parent's
+            if self.started:
                 self.started = False
                 libsumo.close()
         finally:  # the claim and the files go even if libsumo fails to close
@@ -160,7 +158,7 @@ class SumoBackend(Backend):
     def close(self) -> None:
         self._release()
 
-    def __getstate__(self) -> dict:
+    def __getstate__(self) -> NoReturn:
         # a copy would share this process's one libsumo simulation with the original (and its claim and files)
         raise TypeError(COPY_REFUSED)
 

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from intersection_gym.config import ConfigError
+from intersection_gym.config import SECTIONS, ConfigError
 from intersection_gym.data.expert import TEST_SEED_START, TRAIN_SEEDS, collect
 
 
@@ -37,7 +37,7 @@ def parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
         section, dot, name = key.partition(".")
         if dot:
             overrides.setdefault(section, {})[name] = value
-        elif isinstance(value, dict) and isinstance(overrides.get(key), dict):
+        elif key in SECTIONS and isinstance(value, dict) and isinstance(overrides.get(key), dict):
             overrides[key] = {**overrides[key], **value}  # --set traffic.x=1 --set 'traffic={"y": 2}' keeps x
         else:
             overrides[key] = value

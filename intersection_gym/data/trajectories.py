@@ -288,7 +288,8 @@ def check_conversion_arguments(*, junction_centre: Any = None, junction_half_siz
             raise ValueError(f"{name} = {value!r} is invalid; expected a finite number{bound}")
 
     if junction_centre is not None:
-        if isinstance(junction_centre, (str, bytes)) or len(junction_centre) != 2:
+        if isinstance(junction_centre, (str, bytes)) or not hasattr(junction_centre, "__len__") or \
+                len(junction_centre) != 2:
             raise ValueError(f"junction_centre = {junction_centre!r} is invalid; expected (x, y) in metres")
         for axis, value in zip("xy", junction_centre):
             number(f"junction_centre {axis}", value)

@@ -110,7 +110,8 @@ _MINIMUM = {"run.workers": 1, "demos.episodes": 2, "pretrain.context_length": 1,
             "report.clip_frames": 1}
 _ABOVE = {"pretrain.lr": 0.0, "train.margin": 0.0}  # exclusive lower bounds
 # episode counts are the first seeds of a fixed range (scenario_seeds.py): more than it holds cannot be run
-_MAXIMUM = {"demos.episodes": (len(TRAIN_SEEDS), "the TRS seeds the demonstrations come from"),
+_MAXIMUM = {"demos.episodes": (49_950, "the demonstrations may try 2 x episodes + 100 TRS seeds from 0, which must "
+                                      "stay below the DAgger rollouts' seeds from 100,000"),
             "train.eval_episodes": (len(VALIDATION_SEEDS), "the validation seeds of the learning curve"),
             "evaluate.episodes": (min(len(SPLIT_SEEDS[s]) for s in SPLITS), "the seeds of the smaller split, TES"),
             "transfer.episodes": (len(TEST_SEEDS), "the TES seeds of the transfer evaluation")}
@@ -314,7 +315,10 @@ def _check_gpt(preset: Preset) -> None:
     from sb3_gpt import GPTConfig
 
     cfg = preset.pretrain
-    env_config = preset.env_config(observation={"history_length": cfg.context_length})
+    try:
+        env_config = preset.env_config(observation={"history_length": cfg.context_length})
+    except ConfigError as error:  # e.g. more history than the env stacks
+        raise PresetError(f"pretrain.context_length = {cfg.context_length} is refused by the env: {error}") from error
     obs_space = observation_space(env_config)
     try:  # the same arguments as pipeline.stage_pretrain (vehicle_attention does not change the rules)
         GPTConfig(n_entities=obs_space.shape[-2], n_features=obs_space.shape[-1],
@@ -375,7 +379,8 @@ _DQN_ARGUMENTS: dict[str, _Rule] = {
     "max_grad_norm": (lambda v: _is_number(v) and v > 0, "a finite number > 0"),
     "stats_window_size": (lambda v: _is_int(v) and v >= 1, "an int >= 1"),
     "optimize_memory_usage": (lambda v: isinstance(v, bool), "true or false"),
-    "tensorboard_log": (lambda v: isinstance(v, str), "a folder (a string)"),
+    # the pipeline gives every run its own logger (SB3's statistics in the run folder's progress.csv)
+    "tensorboard_log": (lambda v: False, "nothing: each run logs SB3's statistics to its folder's progress.csv"),
     "replay_buffer_kwargs": (lambda v: isinstance(v, Mapping), "a table"),
     "replay_buffer_class": (lambda v: False, "a class, which a preset cannot give: leave it out"),
     "policy_kwargs": (lambda v: isinstance(v, Mapping), "a table"),

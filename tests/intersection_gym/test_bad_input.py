@@ -46,8 +46,9 @@ def test_step_before_reset_raises():
         env.close()
 
 
-def test_a_closed_env_says_so_on_step_reset_and_render():
-    env = UnsignalisedIntersectionEnv(render_mode="rgb_array")
+@pytest.mark.parametrize("render_mode", ["rgb_array", None])
+def test_a_closed_env_says_so_on_step_reset_and_render(render_mode):
+    env = UnsignalisedIntersectionEnv(render_mode=render_mode)
     env.reset(seed=0)
     env.close()
     for call in (lambda: env.step(1), lambda: env.reset(seed=0), env.render):

@@ -38,6 +38,7 @@ def test_demo_rejects_bad_episode_count(tmp_path):
       "-5"], "junction_half_size = -5.0 is invalid; expected a finite number > 0"),
     (["convert-ngsim", "{tmp}/trajectories.csv", "--out", "{tmp}/d", "--set", "history_length=2"],
      "observation.history_length must be 1"),
+    (["evaluate", "--methods", "--model", "{tmp}", "--episodes", "1"], "--model {tmp}: "),
 ])
 def test_bad_input_is_a_usage_error_not_a_traceback(tmp_path, capsys, argv, message):
     with pytest.raises(SystemExit) as exit_:
@@ -52,3 +53,6 @@ def test_a_later_section_mapping_merges_with_earlier_dotted_overrides():
 
     assert parse_overrides(["traffic.sigma=0.2", 'traffic={"tau": 1.5}', "ego_route=left"]) == {
         "traffic": {"sigma": 0.2, "tau": 1.5}, "ego_route": "left"}
+    # a field's mapping value replaces the field's earlier one (a demand mapping is the whole demand)
+    assert parse_overrides(['vehicles_per_hour={"north": 100}', 'vehicles_per_hour={"east": 50}']) == {
+        "vehicles_per_hour": {"east": 50}}

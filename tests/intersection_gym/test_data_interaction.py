@@ -237,6 +237,7 @@ def test_scenario_must_be_an_unsignalised_intersection(scenario_dir):
     ({"junction_half_size": float("nan")}, "junction_half_size = nan is invalid"),
     ({"junction_centre": (float("nan"), 0.0)}, "junction_centre x = nan is invalid; expected a finite number"),
     ({"junction_centre": (1.0,)}, r"junction_centre = \(1.0,\) is invalid; expected \(x, y\)"),
+    ({"junction_centre": 5.0}, r"junction_centre = 5.0 is invalid; expected \(x, y\)"),
     ({"junction_rotation_deg": float("inf")}, "junction_rotation_deg = inf is invalid"),
     ({"max_distance": -1.0}, "max_distance = -1.0 is invalid; expected a finite number > 0"),
     ({"max_distance": float("nan")}, "max_distance = nan is invalid"),

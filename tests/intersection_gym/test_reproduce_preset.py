@@ -94,6 +94,7 @@ def test_dagger_needs_a_demonstrator_that_labels_any_state_and_one_step_of_conte
     ("run.seeds=[4294967000]", r"\[4294967000\] out of range; expected 0 <= seed <= 4294966095"),
     ("run.seeds=[0, 1, 0]", r"run.seeds = \[0, 1, 0\] repeats \[0\]"),
     ("pretrain.d_model=30", r"pretrain.d_model = 30 .*: d_model=30 must be divisible by n_heads=4"),
+    ("train.common.tensorboard_log='tb'", r"train.common.tensorboard_log = 'tb' .*progress.csv"),
     ("train.common.buffer_size=-5", r"train.common.buffer_size = -5 is refused by stable_baselines3.DQN; "
                                     r"expected an int >= 1"),
     ("train.common.learning_rate='abc'", r"train.common.learning_rate = 'abc' .*expected a finite number > 0"),
@@ -133,3 +134,8 @@ def test_dqn_arguments_in_range_and_the_largest_seed_are_accepted():
     preset = load_preset("quick", ["train.variants=['drl_gpt', 'gpt_scratch']",
                                    "train.scratch.policy_kwargs={ freeze_backbone = true }"])
     assert preset.train.scratch["policy_kwargs"] == {"freeze_backbone": True}
+
+
+def test_more_history_than_the_env_stacks_is_a_preset_error():
+    with pytest.raises(PresetError, match="pretrain.context_length = 65 is refused by the env: observation.history"):
+        load_preset("quick", ["pretrain.context_length=65", "pretrain.dagger_rounds=0"])

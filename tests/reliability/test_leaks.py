@@ -144,3 +144,29 @@ def test_copying_or_pickling_a_sumo_env_is_refused_clearly():
     finally:
         first.close()
         second.close()
+
+
+FORKING_OWNER = """
+import os, gymnasium as gym, intersection_gym
+env = gym.make("UnsignalisedIntersection-v0", isolation="in_process")
+env.reset(seed=0)
+workdir = env.unwrapped._backend._workdir
+if os.fork() == 0:
+    del env  # the child's copy is garbage, and its finalisers run again at its (normal) exit
+    raise SystemExit(0)
+os.wait()
+env.step(1)  # the parent's simulation and route file are untouched
+print(workdir.exists())
+env.close()
+print(workdir.exists())
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+def test_a_forked_child_leaves_its_parents_simulation_and_files_alone(tmp_path):
+    script = tmp_path / "forking_owner.py"
+    script.write_text(FORKING_OWNER)
+    result = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120,
+                            cwd=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout.split() == ["True", "False"]

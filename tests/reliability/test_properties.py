@@ -60,7 +60,7 @@ overrides = st.one_of(
 @example({"vehicles": 10**400})  # was an OverflowError: math.isfinite of a huge int
 @example({"time_limit": 10**400})
 @example({"traffic": {"vehicles_per_hour": {"north": 10**400}}})
-@example({"time_limit": 10**300})  # valid: a float
+@example({"time_limit": 3600})  # valid: the largest time limit
 def test_config_is_valid_or_a_config_error(candidate):
     try:
         config = IntersectionConfig.from_dict(candidate)

@@ -120,6 +120,15 @@ def test_save_load_after_checkpoint_is_overwritten_or_damaged(
     assert _state_equal(loaded.q_net_target, model.q_net_target)
 
 
+def test_a_new_agent_from_a_damaged_checkpoint_is_an_error(pretrained_checkpoint: Path, tmp_path: Path) -> None:
+    """gpt_policy_kwargs is for new agents: it loads the checkpoint, so the agent never silently starts unpretrained."""
+    checkpoint = tmp_path / "copy"
+    shutil.copytree(pretrained_checkpoint, checkpoint)
+    (checkpoint / "model.safetensors").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="not a readable safetensors file"):
+        gpt_policy_kwargs(checkpoint)
+
+
 @pytest.mark.parametrize("damage", ["other architecture", "garbage weights"])
 def test_without_gpt_config_a_damaged_checkpoint_is_an_error(
     make_env, pretrained_checkpoint: Path, tmp_path: Path, damage: str
