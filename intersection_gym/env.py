@@ -139,7 +139,7 @@ class UnsignalisedIntersectionEnv(gym.Env):
     (``traffic={"vehicles_per_hour": 600}``) or field names unique across sections (``ego_route="left"``,
     ``history_length=4``). Invalid values raise :class:`~intersection_gym.config.ConfigError`.
     ``reset(options=...)`` accepts the ``traffic`` section, ``ego_route`` and ``time_limit`` for one episode.
-    ``render_mode="rgb_array"`` returns a 400x400 top-down picture.
+    ``render_mode="rgb_array"`` returns a 400x400 top-down picture of the whole road (the ego from its insertion).
 
     ## Version History
 
