@@ -115,7 +115,7 @@ def test_dagger_needs_a_demonstrator_that_labels_any_state_and_one_step_of_conte
     ("evaluate.episodes=100000000", r"evaluate.episodes = 100000000 is out of range; expected at most 300000 "),
     ("transfer.episodes=300001", r"transfer.episodes = 300001 is out of range; expected at most 300000 "),
     ("train.eval_episodes=100001", r"train.eval_episodes = 100001 is out of range; expected at most 100000 "),
-    ("demos.episodes=700001", r"demos.episodes = 700001 is out of range; expected at most 700000 "),
+    ("demos.episodes=49951", r"demos.episodes = 49951 is out of range; expected at most 49950 \(the demonstrations"),
     ("pretrain.dagger_episodes=600000", r"pretrain.dagger_rounds x pretrain.dagger_episodes = 1 x 600000 "
                                         r"needs TRS seeds up to 749999"),
 ])
