@@ -30,6 +30,20 @@ class ConfigError(ValueError):
     """A configuration value is unknown, of the wrong type or out of range."""
 
 
+class _ReadOnlyDict(dict):
+    """A validated config's mapping (``traffic.vehicles_per_hour``, ``traffic.turning``): a dict to read, compare,
+    pickle and serialise, but not to change in place (that would bypass validation)."""
+
+    def _refuse(self, *args: Any, **kwargs: Any) -> None:
+        raise TypeError("a validated config's mappings are read-only; derive a changed config with "
+                        "config.updated({...})")
+
+    __setitem__ = __delitem__ = __ior__ = update = pop = popitem = setdefault = clear = _refuse
+
+    def __reduce__(self) -> tuple:
+        return _ReadOnlyDict, (dict(self),)
+
+
 def _opt(default: Any, doc: str, *, low: float | None = None, high: float | None = None,
          low_open: bool = False, choices: tuple[Any, ...] | None = None) -> Any:
     """A dataclass field whose metadata drives validation and the reference docs."""
@@ -231,10 +245,9 @@ def _check_mapping(key: str, value: Any, allowed: tuple[str, ...], meta: Mapping
 class IntersectionConfig:
     """Every setting of the env, validated. Build it with :meth:`from_dict` or :meth:`updated`.
 
-    Frozen, as are its sections: a validated field cannot be reassigned (``config.scenario.time_limit = -5`` raises
-    ``FrozenInstanceError``); derive a changed config with :meth:`updated`. The two mappings
-    (``traffic.vehicles_per_hour``, ``traffic.turning``) are plain dicts, for pickling and JSON: change them
-    through :meth:`updated` too.
+    Frozen, as are its sections and its two mappings: a validated value cannot be changed in place
+    (``config.scenario.time_limit = -5`` raises ``FrozenInstanceError``, ``config.traffic.turning["left"] = -1``
+    ``TypeError``); derive a changed config with :meth:`updated`.
     """
 
     scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
@@ -304,9 +317,9 @@ class IntersectionConfig:
         else:
             value = _check_number("traffic.vehicles_per_hour", demand, traffic_meta["vehicles_per_hour"], False)
             demand = {arm: value for arm in ARMS}
-        object.__setattr__(self.traffic, "vehicles_per_hour", demand)
-        object.__setattr__(self.traffic, "turning", _check_mapping("traffic.turning", self.traffic.turning, ROUTES,
-                                                                   {"low": 0.0}))
+        object.__setattr__(self.traffic, "vehicles_per_hour", _ReadOnlyDict(demand))
+        turning = _check_mapping("traffic.turning", self.traffic.turning, ROUTES, {"low": 0.0})
+        object.__setattr__(self.traffic, "turning", _ReadOnlyDict(turning))
         if sum(self.traffic.turning.values()) <= 0:
             raise ConfigError(f"traffic.turning = {self.traffic.turning!r}; expected at least one positive share")
         sim = self.simulation

@@ -119,4 +119,18 @@ def test_a_validated_config_cannot_be_made_invalid_by_assignment():
         config.scenario.time_limit = -5
     with pytest.raises(dataclasses.FrozenInstanceError):
         config.traffic = None
+    with pytest.raises(TypeError, match="read-only; derive a changed config with config.updated"):
+        config.traffic.turning["left"] = -1.0
+    with pytest.raises(TypeError, match="read-only"):
+        config.traffic.vehicles_per_hour.update(north=5000.0)
+    import copy
+    import json
+    import pickle
+
+    for twin in (pickle.loads(pickle.dumps(config)), copy.deepcopy(config)):
+        assert twin == config
+        with pytest.raises(TypeError, match="read-only"):
+            twin.traffic.turning["left"] = 0.0
+    assert json.loads(json.dumps(config.to_dict())) == config.to_dict()
+    assert type(config.to_dict()["traffic"]["turning"]) is dict  # to_dict's copies are the caller's to change
     assert config.updated({"time_limit": 10}).scenario.time_limit == 10.0 and config.scenario.time_limit == 60.0
