@@ -178,8 +178,9 @@ def markdown_table(summaries: Mapping[str, Mapping[str, float]]) -> str:
         rates = [f"{100 * s[f'{o}_rate']:.1f} ± {100 * s[f'{o}_rate_se']:.1f}" for o in OUTCOMES]
         latency = (f"{s['predict_ms_p50']:.3f} / {s['predict_ms_p99']:.3f}" if "predict_ms_p50" in s else "-")
         speed = f"{s['episodes_per_s']:.1f}" if "episodes_per_s" in s else "-"
-        travel = (number(s["travel_time_mean"], 2) if number(s["travel_time_mean"], 2) == "-"
-                  else f"{s['travel_time_mean']:.2f} ± {s['travel_time_std']:.2f}")
+        travel = number(s["travel_time_mean"], 2)
+        if travel != "-":
+            travel += f" ± {s['travel_time_std']:.2f}"
         rows.append(f"| {method} | {s['episodes']} | {' | '.join(rates)} | {travel} | {s['sudden_brakes']} | "
                     f"{number(s['min_gap_mean'], 2)} | {latency} | {speed} |")
     return "\n".join(rows)
