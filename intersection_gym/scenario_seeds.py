@@ -23,6 +23,10 @@ TRAIN_SEEDS = range(0, 700_000)
 TEST_SEEDS = range(1_000_000, 1_300_000)
 VALIDATION_SEEDS = range(2_000_000, 2_100_000)
 TUNING_SEEDS = range(100_000, 100_300)
+# the reproduction's DAgger rollouts: TRS seeds far above the demonstrations' (from 0); the GPT without vehicle
+# attention rolls out from DAGGER_FIRST_SEED + DAGGER_NO_ATTENTION_OFFSET
+DAGGER_FIRST_SEED = 100_000
+DAGGER_NO_ATTENTION_OFFSET = 50_000
 SPLIT_SEEDS = {"trs": TRAIN_SEEDS, "tes": TEST_SEEDS}
 
 

@@ -60,6 +60,11 @@ def labelled_episode(env: gym.Env, seed: int, demonstrator: Policy, learner: Pol
     return record_episode(env, seed, act, label=lambda action, info: labels[-1])
 
 
+def default_max_seeds(episodes: int) -> int:
+    """How many seeds :func:`demonstrate` tries by default before it gives up on ``episodes`` successes."""
+    return 2 * episodes + 100
+
+
 def demonstrate(demonstrator: Policy, config: IntersectionConfig, episodes: int, first_seed: int = 0,
                 max_seeds: int | None = None, progress: bool = True) -> tuple[list[Episode], dict[str, Any]]:
     """``episodes`` successful episodes of ``demonstrator`` driving, on successive TRS seeds from ``first_seed``.
@@ -69,7 +74,7 @@ def demonstrate(demonstrator: Policy, config: IntersectionConfig, episodes: int,
     """
     if episodes < 1:
         raise ValueError(f"episodes = {episodes!r}; expected >= 1")
-    max_seeds = 2 * episodes + 100 if max_seeds is None else max_seeds
+    max_seeds = default_max_seeds(episodes) if max_seeds is None else max_seeds
     kept: list[Episode] = []
     outcomes: Counter[str] = Counter()
     seed = first_seed - 1

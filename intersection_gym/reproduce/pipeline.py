@@ -37,12 +37,9 @@ from intersection_gym.evaluation import make_decision_maker, method_config
 from intersection_gym.parallel_evaluation import DecisionMakerSpec, EvaluationJob, evaluate_jobs
 from intersection_gym.reproduce.preset import SPLITS, Preset, PresetError
 from intersection_gym.reproduce.training import history_length, run_name
-from intersection_gym.scenario_seeds import first_seeds
+from intersection_gym.scenario_seeds import DAGGER_FIRST_SEED, DAGGER_NO_ATTENTION_OFFSET, first_seeds
 
 CLONED = {"bc": "gpt", "bc_no_attention": "gpt_no_attention"}  # cloned-policy method -> checkpoint folder
-# DAgger rollouts use TRS seeds far above the demonstrations' (from 0); the GPT without vehicle attention gets its own
-DAGGER_FIRST_SEED = 100_000
-DAGGER_NO_ATTENTION_OFFSET = 50_000
 
 
 def reproduce(preset: Preset, out: Path | str, *, force: bool = False, progress: bool = True,

@@ -27,7 +27,15 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 from intersection_gym.config import ConfigError, IntersectionConfig
-from intersection_gym.scenario_seeds import SPLIT_SEEDS, TEST_SEEDS, TRAIN_SEEDS, VALIDATION_SEEDS
+from intersection_gym.data.dagger import default_max_seeds
+from intersection_gym.scenario_seeds import (
+    DAGGER_FIRST_SEED,
+    DAGGER_NO_ATTENTION_OFFSET,
+    SPLIT_SEEDS,
+    TEST_SEEDS,
+    TRAIN_SEEDS,
+    VALIDATION_SEEDS,
+)
 
 TRAINED_VARIANTS = ("drl_gpt", "gpt_scratch", "mlp")
 BASELINES = ("rbs", "fls", "dijkstra", "expert")
@@ -110,8 +118,10 @@ _MINIMUM = {"run.workers": 1, "demos.episodes": 2, "pretrain.context_length": 1,
             "report.clip_frames": 1}
 _ABOVE = {"pretrain.lr": 0.0, "train.margin": 0.0}  # exclusive lower bounds
 # episode counts are the first seeds of a fixed range (scenario_seeds.py): more than it holds cannot be run
-_MAXIMUM = {"demos.episodes": (49_950, "the demonstrations may try 2 x episodes + 100 TRS seeds from 0, which must "
-                                      "stay below the DAgger rollouts' seeds from 100,000"),
+# demonstrations may try default_max_seeds(episodes) = 2 x episodes + 100 TRS seeds from 0, below DAgger's seeds
+_MAXIMUM = {"demos.episodes": ((DAGGER_FIRST_SEED - default_max_seeds(0)) // 2,
+                               "the demonstrations may try 2 x episodes + 100 TRS seeds from 0, which must stay below "
+                               f"the DAgger rollouts' seeds from {DAGGER_FIRST_SEED:,}"),
             "train.eval_episodes": (len(VALIDATION_SEEDS), "the validation seeds of the learning curve"),
             "evaluate.episodes": (min(len(SPLIT_SEEDS[s]) for s in SPLITS), "the seeds of the smaller split, TES"),
             "transfer.episodes": (len(TEST_SEEDS), "the TES seeds of the transfer evaluation")}
@@ -330,8 +340,6 @@ def _check_gpt(preset: Preset) -> None:
 
 
 def _check_dagger_seeds(preset: Preset) -> None:
-    from intersection_gym.reproduce.pipeline import DAGGER_FIRST_SEED, DAGGER_NO_ATTENTION_OFFSET
-
     cfg = preset.pretrain
     if not cfg.dagger_rounds:
         return
