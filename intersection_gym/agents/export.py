@@ -250,6 +250,7 @@ class _RunSource:
             folder = self.model_path.name
             summary = self.results.get("pretraining", {}).get(folder, {})
             rounds = summary.get("dagger_rounds")
+            rounds = len(rounds) if isinstance(rounds, list) else rounds  # the pipeline records one entry per round
             text = (f"the final clone of behaviour cloning ({summary.get('epochs', '?')} epochs"
                     + (f", after {rounds} DAgger rounds" if rounds else "") + "); not chosen on any episodes "
                     f"(validation accuracy of its last epoch {_pct(summary.get('val_accuracy'))})")
