@@ -22,11 +22,12 @@ from pathlib import Path
 from intersection_gym.atomic_files import json_safe, write_text
 from intersection_gym.config import IntersectionConfig
 from intersection_gym.evaluation import method_config, summarise
+from intersection_gym.methods import NAMES
 from intersection_gym.parallel_evaluation import DecisionMakerSpec, EvaluationJob, evaluate_jobs
 from intersection_gym.scenario_seeds import VALIDATION_SEEDS
 
 SCENARIOS = ("default", "occluded", "occluded_dense")
-METHODS = ("rbs", "fls", "dijkstra", "occlusion_aware", "expert")
+METHODS = NAMES  # every classical decision-maker (intersection_gym.methods)
 KEPT = ("seed", "outcome", "route", "travel_time", "collision_partner_detected_1s_before", "sudden_brakes")
 
 

@@ -386,6 +386,17 @@ class IntersectionConfig:
         return cls().updated(overrides)
 
     @classmethod
+    def coerce(cls, config: IntersectionConfig | Mapping[str, Any] | str | os.PathLike | None) -> IntersectionConfig:
+        """What every function that takes an env config accepts: an :class:`IntersectionConfig` (returned as it is),
+        a shipped scenario's name or a scenario file (:meth:`from_scenario`), or a mapping of overrides or ``None``
+        (:meth:`from_dict`)."""
+        if isinstance(config, IntersectionConfig):
+            return config
+        if isinstance(config, (str, os.PathLike)):
+            return cls.from_scenario(config)
+        return cls.from_dict(config)
+
+    @classmethod
     def from_scenario(cls, scenario: str | os.PathLike) -> IntersectionConfig:
         """The config of a named scenario shipped in ``intersection_gym/scenarios/`` (see :func:`shipped_scenarios`)
         or of a scenario file (a path ending in ``.toml``): sections of this config as TOML tables, plus an optional

@@ -21,6 +21,7 @@ from intersection_gym import ENV_ID
 from intersection_gym.actions import ACCELERATE, DECELERATE, KEEP
 from intersection_gym.atomic_files import replacing, write_text
 from intersection_gym.cli import help_description
+from intersection_gym.rollout import rollout
 
 POLICIES = {"accelerate": ACCELERATE, "keep": KEEP, "decelerate": DECELERATE, "sumo": KEEP}
 
@@ -32,12 +33,8 @@ def run_policy(name: str, episodes: int, first_seed: int) -> dict[str, int]:
     counts = {"success": 0, "collision": 0, "timeout": 0}
     try:
         for seed in tqdm(range(first_seed, first_seed + episodes), desc=f"{name:>10}", leave=False):
-            env.reset(seed=seed)
-            while True:
-                _, _, terminated, truncated, info = env.step(POLICIES[name])
-                if terminated or truncated:
-                    counts[info["episode_summary"]["outcome"]] += 1
-                    break
+            info = rollout(env, seed, lambda observation, first: POLICIES[name])
+            counts[info["episode_summary"]["outcome"]] += 1
     finally:
         env.close()
     return counts
@@ -47,14 +44,12 @@ def write_gif(path: Path, seed: int) -> int:
     """Render one episode of SUMO's driver as the ego into ``path`` (written atomically); return its frames."""
     env = gym.make(ENV_ID, render_mode="rgb_array", ego={"control": "sumo"})
     frames = []
-    try:
-        env.reset(seed=seed)
+
+    def draw(*_: object) -> None:
         frames.append(Image.fromarray(env.render()))
-        while True:
-            _, _, terminated, truncated, _ = env.step(KEEP)
-            frames.append(Image.fromarray(env.render()))
-            if terminated or truncated:
-                break
+
+    try:
+        rollout(env, seed, lambda observation, first: KEEP, on_reset=draw, on_step=draw)
         duration_ms = int(1000 / env.metadata["render_fps"])
     finally:
         env.close()

@@ -166,13 +166,7 @@ class UnsignalisedIntersectionEnv(gym.Env):
     def __init__(self, config: IntersectionConfig | Mapping[str, Any] | str | os.PathLike | None = None,
                  render_mode: str | None = None,
                  **overrides: Any) -> None:
-        if isinstance(config, IntersectionConfig):
-            base = config
-        elif isinstance(config, (str, os.PathLike)):  # a shipped scenario's name or a scenario file
-            base = IntersectionConfig.from_scenario(config)
-        else:
-            base = IntersectionConfig.from_dict(config)
-        self.config = base.updated(overrides)
+        self.config = IntersectionConfig.coerce(config).updated(overrides)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ConfigError(f"render_mode = {render_mode!r} is not supported; expected None or 'rgb_array'")
         self.render_mode = render_mode

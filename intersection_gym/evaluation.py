@@ -22,7 +22,7 @@ import json
 import math
 import statistics
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +35,9 @@ from intersection_gym import ENV_ID
 from intersection_gym.actions import KEEP
 from intersection_gym.atomic_files import json_safe, write_text
 from intersection_gym.config import IntersectionConfig
+from intersection_gym.methods import DEFAULT_NAMES, NAMES
+from intersection_gym.methods import method as registered_method
+from intersection_gym.rollout import rollout
 from intersection_gym.scenario_seeds import TEST_SEEDS, TRAIN_SEEDS, TUNING_SEEDS  # noqa: F401  (re-exported)
 
 OUTCOMES = ("success", "collision", "timeout")
@@ -58,32 +61,22 @@ class SumoDriver:
         return (np.int64(KEEP) if single else np.full(len(obs), KEEP, dtype=np.int64)), state
 
 
-def _factories() -> dict[str, Callable[[IntersectionConfig], Any]]:
-    from intersection_gym.baselines import DijkstraPolicy, FuzzyPolicy, OcclusionAwarePolicy, RuleBasedPolicy
-
-    return {"rbs": RuleBasedPolicy, "fls": FuzzyPolicy, "dijkstra": DijkstraPolicy,
-            "occlusion_aware": OcclusionAwarePolicy, "expert": SumoDriver}
-
-
-METHODS = ("rbs", "fls", "dijkstra", "occlusion_aware", "expert")
-# what the command line evaluates without --methods: the paper's baselines and the expert, as before
-# occlusion_aware was added (it is evaluated on request: --methods occlusion_aware)
-DEFAULT_METHODS = ("rbs", "fls", "dijkstra", "expert")
+METHODS = NAMES  # every name make_decision_maker takes (intersection_gym.methods.REGISTRY)
+DEFAULT_METHODS = DEFAULT_NAMES  # what the command line evaluates without --methods
 
 
 def method_config(method: str, env_config_or_overrides: IntersectionConfig | Mapping[str, Any] | None = None
                   ) -> IntersectionConfig:
-    """The env config a method is evaluated under (the expert switches the ego to SUMO's driver)."""
-    config = _as_config(env_config_or_overrides)
-    return config.updated(SumoDriver.config_overrides) if method == "expert" else config
+    """The env config a method is evaluated under: the class's ``config_overrides`` on top (the expert switches the
+    ego to SUMO's driver)."""
+    config = IntersectionConfig.coerce(env_config_or_overrides)
+    overrides = getattr(registered_method(method).load(), "config_overrides", None)
+    return config.updated(overrides) if overrides else config
 
 
 def make_decision_maker(method: str, config: IntersectionConfig):
     """The decision-maker ``method`` (one of :data:`METHODS`) for an env built from ``config``."""
-    factories = _factories()
-    if method not in factories:
-        raise ValueError(f"unknown method {method!r}; expected one of {list(factories)}")
-    return factories[method](config)
+    return registered_method(method).load()(config)
 
 
 def evaluate_decision_maker(policy: Any, env_config_or_overrides: IntersectionConfig | Mapping[str, Any] | None,
@@ -97,34 +90,13 @@ def evaluate_decision_maker(policy: Any, env_config_or_overrides: IntersectionCo
         reset and after each decision), ``speeds`` (m/s) and ``gaps`` (nearest-vehicle gap, m, ``inf`` on an
         empty road) at the same instants, ``actions``, ``predict_ms`` (per decision) and ``wall_time`` (s).
     """
-    config = _as_config(env_config_or_overrides)
+    config = IntersectionConfig.coerce(env_config_or_overrides)
     env = gym.make(ENV_ID, config=config)
-    records = []
     try:
-        for seed in tqdm(list(seeds), desc=desc, disable=not progress, unit="ep"):
-            started = time.perf_counter()
-            obs, info = env.reset(seed=int(seed))
-            trajectory, actions, predict_ms = [info["position"].tolist()], [], []
-            speeds, gaps = [float(info["speed"])], [float(info["nearest_gap"])]
-            state, episode_start, done = None, np.ones(1, dtype=bool), False
-            while not done:
-                t0 = time.perf_counter()
-                action, state = policy.predict(obs, state=state, episode_start=episode_start, deterministic=True)
-                predict_ms.append((time.perf_counter() - t0) * 1e3)
-                action = int(np.asarray(action).reshape(-1)[0])
-                obs, _, terminated, truncated, info = env.step(action)
-                episode_start = np.zeros(1, dtype=bool)
-                trajectory.append(info["position"].tolist())
-                speeds.append(float(info["speed"]))
-                gaps.append(float(info["nearest_gap"]))
-                actions.append(action)
-                done = terminated or truncated
-            records.append({"seed": int(seed), **info["episode_summary"], "trajectory": trajectory,
-                            "speeds": speeds, "gaps": gaps, "actions": actions, "predict_ms": predict_ms,
-                            "wall_time": time.perf_counter() - started})
+        return [_episode_record(env, policy, int(seed))
+                for seed in tqdm(list(seeds), desc=desc, disable=not progress, unit="ep")]
     finally:
         env.close()
-    return records
 
 
 def rate_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
@@ -244,11 +216,28 @@ def write_results(out_dir: Path | str, records: Mapping[str, Sequence[Mapping[st
 
 
 # -- internals ------------------------------------------------------------------------------------------------------
-def _as_config(value: IntersectionConfig | Mapping[str, Any] | None) -> IntersectionConfig:
-    if isinstance(value, IntersectionConfig):
-        return value
-    return IntersectionConfig.from_dict(value or {})
+def _episode_record(env: gym.Env, policy: Any, seed: int) -> dict:
+    """One episode's record of :func:`evaluate_decision_maker`."""
+    started = time.perf_counter()
+    trajectory, speeds, gaps, actions, predict_ms = [], [], [], [], []
+    state = None
 
+    def act(observation: np.ndarray, first: bool) -> int:
+        nonlocal state
+        t0 = time.perf_counter()
+        action, state = policy.predict(observation, state=state, episode_start=np.array([first]), deterministic=True)
+        predict_ms.append((time.perf_counter() - t0) * 1e3)
+        actions.append(int(np.asarray(action).reshape(-1)[0]))
+        return actions[-1]
+
+    def measure(info: dict) -> None:
+        trajectory.append(info["position"].tolist())
+        speeds.append(float(info["speed"]))
+        gaps.append(float(info["nearest_gap"]))
+
+    info = rollout(env, seed, act, on_reset=lambda _, info: measure(info), on_step=lambda step: measure(step.info))
+    return {"seed": seed, **info["episode_summary"], "trajectory": trajectory, "speeds": speeds, "gaps": gaps,
+            "actions": actions, "predict_ms": predict_ms, "wall_time": time.perf_counter() - started}
 
 
 if __name__ == "__main__":

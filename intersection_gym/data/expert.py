@@ -38,6 +38,7 @@ from intersection_gym.backends.base import BackendError
 from intersection_gym.config import ConfigError, IntersectionConfig
 from intersection_gym.data.dataset import INFO_KEYS, Episode, resolve_dataset_id, write_dataset
 from intersection_gym.observation import observation_space
+from intersection_gym.rollout import Step, rollout
 from intersection_gym.scenario_seeds import TEST_SEEDS, TRAIN_SEEDS
 
 TEST_SEED_START = TEST_SEEDS.start
@@ -56,7 +57,7 @@ class SumoExpert:
     name = EXPERT_NAME
 
     def __init__(self, config: IntersectionConfig | Mapping[str, Any] | None = None, **overrides: Any) -> None:
-        base = config if isinstance(config, IntersectionConfig) else IntersectionConfig.from_dict(config)
+        base = IntersectionConfig.coerce(config)
         if _asks_for_agent(config, overrides):
             raise ConfigError("the expert drives with ego.control='sumo'; leave ego.control out of its config")
         self.config = base.updated(overrides).updated({"ego": {"control": "sumo"}})
@@ -95,23 +96,22 @@ def record_episode(env: gym.Env, seed: int, act: Callable[[np.ndarray, bool], in
         labels with ``info["expert_action"]`` instead (its env ignores the action).
     :return: the episode (its ``metadata``: outcome, route, travel time, return) and the env's episode summary
     """
-    obs, info = env.reset(seed=seed)
-    observations, actions, rewards, terminations, truncations = [obs], [], [], [], []
-    infos = {key: [_info_value(info, key)] for key in INFO_KEYS}
-    first = True
-    while True:
-        action = int(act(obs, first))
-        first = False
-        obs, reward, terminated, truncated, info = env.step(action)
-        observations.append(obs)
-        actions.append(action if label is None else label(action, info))
-        rewards.append(reward)
-        terminations.append(terminated)
-        truncations.append(truncated)
+    observations, actions, rewards, terminations, truncations = [], [], [], [], []
+    infos: dict[str, list] = {key: [] for key in INFO_KEYS}
+
+    def record(observation: np.ndarray, info: dict[str, Any]) -> None:
+        observations.append(observation)
         for key in INFO_KEYS:
             infos[key].append(_info_value(info, key))
-        if terminated or truncated:
-            break
+
+    def record_step(step: Step) -> None:
+        record(step.observation, step.info)
+        actions.append(step.action if label is None else label(step.action, step.info))
+        rewards.append(step.reward)
+        terminations.append(step.terminated)
+        truncations.append(step.truncated)
+
+    info = rollout(env, seed, lambda observation, first: int(act(observation, first)), record, record_step)
     summary = info["episode_summary"]
     episode = Episode(
         observations=np.stack(observations).astype(np.float32), actions=np.asarray(actions, dtype=np.int64),

@@ -33,8 +33,8 @@ def full_view(config: IntersectionConfig) -> IntersectionConfig:
 
 
 class PrivilegedDemonstrator:
-    """``method`` (a name of :func:`~intersection_gym.evaluation.make_decision_maker`, e.g. ``"rbs"``) deciding from
-    the full view of the env it is bound to; SB3's ``predict`` for one observation (the env's, which it ignores).
+    """``method`` (a name in :data:`intersection_gym.methods.REGISTRY`, e.g. ``"rbs"``) deciding from the full view of
+    the env it is bound to; SB3's ``predict`` for one observation (the env's, which it ignores).
 
     :param method: the decision-maker that drives with full view.
     :param config: the env's config (partial observability and all); the decision-maker gets :func:`full_view` of it.

@@ -303,7 +303,7 @@ def check_conversion_arguments(*, junction_centre: Any = None, junction_half_siz
 
 def as_config(config: IntersectionConfig | Mapping[str, Any] | None) -> IntersectionConfig:
     """The env config whose observation/action format the episodes follow (``observation.history_length`` 1)."""
-    config = config if isinstance(config, IntersectionConfig) else IntersectionConfig.from_dict(config)
+    config = IntersectionConfig.coerce(config)
     if config.observation.history_length != 1:
         raise ValueError("observation.history_length must be 1: episodes store one (N, F) observation per step")
     stride = config.simulation.decision_period / FRAME_PERIOD

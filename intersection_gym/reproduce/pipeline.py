@@ -39,6 +39,7 @@ from tqdm.auto import tqdm
 
 from intersection_gym.atomic_files import replace_dir, replacing, write_json
 from intersection_gym.evaluation import make_decision_maker, method_config
+from intersection_gym.methods import EXPERT
 from intersection_gym.offline_rl import missing_d3rlpy
 from intersection_gym.parallel_evaluation import DecisionMakerSpec, EvaluationJob, evaluate_jobs
 from intersection_gym.reproduce.preset import SPLITS, Preset, PresetError
@@ -112,7 +113,7 @@ def stage_demos(preset: Preset, out: Path, force: bool, progress: bool) -> Path:
     partial = out / ".demos.partial"
     command = f"intersection-gym reproduce --preset {preset.name}"
     name = preset.demos.demonstrator
-    if name == "expert":
+    if name == EXPERT:
         from intersection_gym.data.expert import collect
 
         collect(preset.demos.episodes, partial, first_seed=0, config=preset.env_config(), overwrite=True,

@@ -28,7 +28,7 @@ else:  # pragma: no cover - Python 3.10
 
 from intersection_gym.config import ConfigError, IntersectionConfig
 from intersection_gym.data.dagger import default_max_seeds
-from intersection_gym.evaluation import DEFAULT_METHODS, METHODS
+from intersection_gym.methods import ACTING_NAMES, DEFAULT_NAMES, EXPERT, NAMES
 from intersection_gym.offline_rl import ALGORITHMS as OFFLINE_ALGORITHMS
 from intersection_gym.scenario_seeds import (
     DAGGER_FIRST_SEED,
@@ -42,9 +42,9 @@ from intersection_gym.scenario_seeds import (
 
 TRAINED_VARIANTS = ("drl_gpt", "gpt_scratch", "mlp")
 SHORT_CONTEXT_PREFIX = "drl_gpt_k"  # + pretrain.ablation_context_length: DRL-GPT from the GPT with that context
-BASELINES = METHODS  # what evaluate.baselines may name; DEFAULT_METHODS is what it names when left out
-DEMONSTRATORS = ("expert", *(m for m in METHODS if m != "expert"))  # expert: SUMO's driver; the others act through
-# the agent's actions
+BASELINES = NAMES  # what evaluate.baselines may name (intersection_gym.methods); DEFAULT_NAMES when left out
+# SUMO's driver first, then the decision-makers that act through the agent's actions (and so can label any state)
+DEMONSTRATORS = (*(name for name in NAMES if name not in ACTING_NAMES), *ACTING_NAMES)
 SPLITS = ("trs", "tes")
 
 
@@ -61,7 +61,7 @@ class RunSection:
 @dataclass(frozen=True)
 class DemosSection:
     episodes: int = 1000
-    demonstrator: str = "expert"
+    demonstrator: str = EXPERT
     privileged: bool = False  # a baseline demonstrator decides from the full view of the world (data/privileged.py)
 
 
@@ -101,7 +101,7 @@ class EvaluateSection:
     splits: tuple[str, ...] = SPLITS  # where Table 2 (the baselines and DRL-GPT) is evaluated
     selection_episodes: int = 0  # > 0: "best" is chosen on this many fresh validation episodes (pipeline.stage_select)
     selection_candidates: int = 3  # ... among this many checkpoints, the best of the learning curve
-    baselines: tuple[str, ...] = DEFAULT_METHODS
+    baselines: tuple[str, ...] = DEFAULT_NAMES
     ablation_splits: tuple[str, ...] = ("tes",)
 
 
@@ -333,18 +333,19 @@ def _check_choices(preset: Preset) -> None:
                           "false")
     if not isinstance(preset.demos.privileged, bool):
         raise PresetError(f"demos.privileged = {preset.demos.privileged!r}; expected true or false")
-    if preset.demos.privileged and preset.demos.demonstrator == "expert":
-        raise PresetError("demos.privileged = true is for a baseline demonstrator (rbs, fls, dijkstra): SUMO's driver "
-                          "(`expert`) already decides from the simulator's full state")
-    if preset.pretrain.dagger_rounds and preset.demos.demonstrator == "expert":
+    acts = preset.demos.demonstrator in ACTING_NAMES
+    if preset.demos.privileged and not acts:
+        raise PresetError(f"demos.privileged = true is for a baseline demonstrator ({', '.join(ACTING_NAMES)}): "
+                          f"SUMO's driver (`{EXPERT}`) already decides from the simulator's full state")
+    if preset.pretrain.dagger_rounds and not acts:
         raise PresetError(f"pretrain.dagger_rounds = {preset.pretrain.dagger_rounds} needs a demonstrator that can "
-                          "label any state; SUMO's driver ('expert') labels only its own episodes: set "
-                          f"demos.demonstrator to one of {list(DEMONSTRATORS[1:])} or dagger_rounds = 0")
+                          f"label any state; SUMO's driver ('{EXPERT}') labels only its own episodes: set "
+                          f"demos.demonstrator to one of {list(ACTING_NAMES)} or dagger_rounds = 0")
     within("transfer.methods", preset.transfer.methods, (*TRAINED_VARIANTS, *BASELINES, "bc"))
     if "drl_gpt" not in preset.train.variants:
         raise PresetError(f"train.variants = {list(preset.train.variants)!r} lacks 'drl_gpt', the method reproduced")
-    if "expert" not in preset.evaluate.baselines:
-        raise PresetError("evaluate.baselines must include 'expert': ADE/FDE are measured against its trajectories")
+    if EXPERT not in preset.evaluate.baselines:
+        raise PresetError(f"evaluate.baselines must include '{EXPERT}': ADE/FDE are measured against its trajectories")
     train = preset.train
     _check_seeds(preset)
     _check_offline(preset)

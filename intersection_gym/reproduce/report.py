@@ -25,6 +25,7 @@ import numpy as np
 from intersection_gym.actions import action_accelerations
 from intersection_gym.atomic_files import replace_dir, replacing, write_json, write_text
 from intersection_gym.episode_summary import SUDDEN_BRAKE_THRESHOLD
+from intersection_gym.methods import EXPERT, REGISTRY
 from intersection_gym.reproduce import figures
 from intersection_gym.reproduce.metrics import over_seeds, run_metrics
 from intersection_gym.reproduce.pipeline import (
@@ -40,11 +41,10 @@ from intersection_gym.reproduce.pipeline import (
 )
 from intersection_gym.reproduce.preset import Preset
 from intersection_gym.reproduce.training import history_length, run_name
+from intersection_gym.rollout import rollout
 
-LABELS = {
-    "drl_gpt": "DRL-GPT (pretrained GPT + DQN)", "rbs": "RBS (rule-based)", "fls": "FLS (fuzzy logic)",
-    "dijkstra": "Dijkstra planner", "occlusion_aware": "Occlusion-aware rule (creeps to see)",
-    "expert": "Expert (SUMO driver, sees everything)",
+LABELS = {  # the baselines' labels are the method registry's (intersection_gym.methods)
+    "drl_gpt": "DRL-GPT (pretrained GPT + DQN)", **{name: method.label for name, method in REGISTRY.items()},
     "mlp": "DQN, MLP from scratch", "bc_no_attention": "GPT behaviour cloning, no vehicle attention",
     "bc": "GPT behaviour cloning, vehicle attention", "gpt_scratch": "DQN, GPT architecture from scratch",
     "offline_cql": "Offline RL: d3rlpy DiscreteCQL", "offline_bc": "Offline RL: d3rlpy DiscreteBC",
@@ -101,7 +101,7 @@ def write_report(preset: Preset, out: Path, command: str | None = None) -> Path:
     shutil.rmtree(partial, ignore_errors=True)
     partial.mkdir()
     jobs = {key: load_job(out, key) for key in runnable_jobs(preset, out)}
-    expert = {split: {r["seed"]: r for r in jobs[("eval", split, "expert")]} for split in preset.evaluate.splits}
+    expert = {split: {r["seed"]: r for r in jobs[("eval", split, EXPERT)]} for split in preset.evaluate.splits}
 
     tables: dict[str, dict[str, dict[str, dict[str, float]]]] = {"eval": {}, "transfer": {}}
     per_seed: dict[tuple[str, str, str], list[dict[str, float]]] = defaultdict(list)
@@ -239,17 +239,17 @@ def _write_clip(folder: Path, preset: Preset, out: Path, jobs: Mapping[tuple, li
     config = preset.env_config(observation={"history_length": history_length(preset, "drl_gpt")})
     env = gym.make(ENV_ID, config=config, render_mode="rgb_array")
     frames, times = [], []
-    try:
-        obs, info = env.reset(seed=chosen["seed"])
+
+    def act(observation: np.ndarray, first: bool) -> int:
+        action, _ = model.predict(observation, deterministic=True)
+        return int(action)
+
+    def draw(*_: object) -> None:  # after the reset (t = 0) and after every decision
         frames.append(env.render())
-        times.append(0.0)
-        done = False
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, _, terminated, truncated, info = env.step(int(action))
-            frames.append(env.render())
-            times.append(times[-1] + config.simulation.decision_period)
-            done = terminated or truncated
+        times.append(times[-1] + config.simulation.decision_period if times else 0.0)
+
+    try:
+        info = rollout(env, chosen["seed"], act, on_reset=draw, on_step=draw)
         fps = env.metadata.get("render_fps", 2)
     finally:
         env.close()
@@ -308,7 +308,7 @@ def _markdown(preset: Preset, meta: Mapping[str, Any], tables: Mapping[str, Any]
               + (f", without {_pct(accuracy['gpt_no_attention'])}" if "gpt_no_attention" in accuracy else "")
               + (f", with {short} step(s) of context (same data) {_pct(accuracy[f'gpt_k{short}'])}" if short else "")
               + ".", ""]
-    demonstrator = {"expert": "SUMO's driver (labels: its accelerations, discretised)"}.get(
+    demonstrator = {EXPERT: "SUMO's driver (labels: its accelerations, discretised)"}.get(
         preset.demos.demonstrator, f"`{preset.demos.demonstrator}` acting through the agent's actions")
     if preset.demos.privileged:
         demonstrator += (", deciding from the full view of the world (privileged: no occlusion, noise or drop-outs) "

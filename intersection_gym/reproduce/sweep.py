@@ -32,8 +32,16 @@ from pathlib import Path
 from typing import Any
 
 from intersection_gym.atomic_files import write_json, write_text
+from intersection_gym.methods import EXPERT
 from intersection_gym.reproduce.metrics import over_seeds, run_metrics
-from intersection_gym.reproduce.preset import Preset, PresetError, load_preset, preset_from_dict, tomllib
+from intersection_gym.reproduce.preset import (
+    TRAINED_VARIANTS,
+    Preset,
+    PresetError,
+    load_preset,
+    preset_from_dict,
+    tomllib,
+)
 
 TRIAL_CPUS = 1  # a trial runs one training simulation (its evaluation env adds a short-lived second one)
 # What a trial takes from its grid point: the DQN run (train_run reads [train] and evaluate.model) and its TES
@@ -142,7 +150,7 @@ def sweep(preset: Preset, out: Path | str, grid: Mapping[str, Sequence[Any]], *,
     check_same_preset(preset, out, force=False)  # the stages it shares with `reproduce` must match
     demos = stage_demos(preset, out, False, progress)
     stage_pretrain(preset, out, demos, True, False, progress)
-    expert_key = ("eval", "tes", "expert")  # the ADE/FDE reference: the same job as the reproduction's
+    expert_key = ("eval", "tes", EXPERT)  # the ADE/FDE reference: the same job as the reproduction's
     if not job_path(out, expert_key).is_file():
         run_jobs(preset, out, {expert_key: evaluation_jobs(preset, out)[expert_key]}, progress, desc="expert")
 
@@ -235,7 +243,7 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
                         help="a hyperparameter and its values (TOML list); repeatable: the grid is their product")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                         help="override a preset value for every trial, TOML syntax; repeatable")
-    parser.add_argument("--variant", default="drl_gpt", choices=("drl_gpt", "gpt_scratch", "mlp"),
+    parser.add_argument("--variant", default="drl_gpt", choices=TRAINED_VARIANTS,
                         help="the trained variant whose hyperparameters are swept (default drl_gpt)")
     parser.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
     parser.add_argument("--no-progress", action="store_true", help="no progress output")

@@ -22,6 +22,20 @@ def test_section_overrides_merge_field_by_field():
     assert config.traffic.tau == 1.0  # updated() does not mutate
 
 
+def test_coerce_takes_what_every_config_argument_takes(tmp_path):
+    config = IntersectionConfig.from_dict({"ego_route": "left"})
+    assert IntersectionConfig.coerce(config) is config  # a config as it is, not validated again
+    assert IntersectionConfig.coerce({"ego_route": "left"}) == config
+    assert IntersectionConfig.coerce(None) == IntersectionConfig()
+    assert IntersectionConfig.coerce({"config": "occluded"}) == IntersectionConfig.from_scenario("occluded")
+    assert IntersectionConfig.coerce("occluded") == IntersectionConfig.from_scenario("occluded")
+    mine = tmp_path / "mine.toml"
+    mine.write_text('base = "default"\n[scenario]\nego_route = "right"\n')
+    assert IntersectionConfig.coerce(mine).scenario.ego_route == "right"
+    with pytest.raises(ConfigError, match="expected a mapping"):
+        IntersectionConfig.coerce(3)
+
+
 def test_unique_field_names_work_without_section():
     config = IntersectionConfig.from_dict({"ego_route": "left", "history_length": 3})
     assert config.scenario.ego_route == "left"
