@@ -21,6 +21,12 @@ a batch of them is sampled, as SB3's replay buffer normalises its batches.
 
 The demonstrations are not saved with the model (a large array, and the data is the caller's): a loaded
 ``DQfD`` trains without the margin loss until :meth:`DQfD.set_demonstrations` is called again.
+
+:meth:`DQfD.train` is SB3's ``DQN.train`` loop with the two changes written into it: SB3 computes the TD loss
+inside its loop, with no method to override for the target or the loss, so the loop is copied. The copy is that of
+SB3 2.7 to 2.9 (the versions ``pyproject.toml`` allows); ``tests/sb3_gpt/test_dqfd.py`` checks that with
+``margin_weight = 0`` it gives SB3's losses and parameters, step for step (and with ``double_q`` SB3's loop with a
+Double DQN target).
 """
 
 from __future__ import annotations
@@ -95,25 +101,25 @@ class DQfD(DQN):
         return ((q + margins).max(dim=1).values - q.gather(1, actions[:, None]).squeeze(1)).mean()
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
-        """SB3's ``DQN.train`` (Huber loss, clipping, logging) with the Double DQN target and the margin loss.
+        """SB3's ``DQN.train`` (Huber loss, clipping, logging) with the Double DQN target and the margin loss (see
+        the module docstring for why it is a copy).
 
         The replay batch and the demonstration batch go through the online network in one forward pass."""
         use_demos = self._demo_obs is not None and self.margin_weight > 0.0
-        if not use_demos and not self.double_q:
-            return super().train(gradient_steps, batch_size)
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         demo_batch = self.demo_batch_size or batch_size
         td_losses, margin_losses = [], []
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            # For n-step replay, discount factor is gamma**n_steps (when no early termination)
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
             with th.no_grad():
                 next_q_target = self.q_net_target(replay_data.next_observations)
-                if self.double_q:
+                if self.double_q:  # the online network picks the next action, the target network values it
                     next_actions = self.q_net(replay_data.next_observations).argmax(dim=1, keepdim=True)
                     next_q_values = next_q_target.gather(1, next_actions)
-                else:
+                else:  # SB3's: the greedy value of the target network
                     next_q_values = next_q_target.max(dim=1, keepdim=True).values
                 target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
             observations, n_replay = replay_data.observations, len(replay_data.actions)

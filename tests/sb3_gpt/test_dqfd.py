@@ -12,7 +12,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_gpt import DQfD
 
-from .conftest import _random_observations, expert_action
+from .conftest import ToyEntityEnv, _random_observations, expert_action
 
 SMALL_DQN: dict[str, Any] = {"buffer_size": 1_000, "learning_starts": 50, "batch_size": 16, "train_freq": 4}
 
@@ -61,6 +61,61 @@ def test_without_demonstrations_or_double_q_it_trains_exactly_as_dqn(make_env) -
         model.learn(300)
         runs.append(model.q_net.state_dict())
     assert all(torch.equal(runs[0][k], runs[1][k]) for k in runs[0])
+
+
+class DoubleQTarget(torch.nn.Module):
+    """Stands for SB3's target network in ``DQN.train``, which takes the max over what it returns: returning only
+    ``Q_target(s', argmax_a Q(s', a))`` makes SB3's own loop compute Double DQN's target."""
+
+    def __init__(self, online: torch.nn.Module, target: torch.nn.Module) -> None:
+        super().__init__()
+        self.online, self.target = online, target
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        return self.target(observations).gather(1, self.online(observations).argmax(dim=1, keepdim=True))
+
+
+def _gradient_steps(model: DQN, steps: int) -> list[float]:
+    """``steps`` calls of ``model.train`` (one gradient step each) on batches drawn after seeding with 11; their TD
+    losses as SB3 logs them."""
+    model.set_random_seed(11)  # the replay batches: SB3's buffer draws them from numpy's global generator
+    losses = []
+    for _ in range(steps):
+        model.train(gradient_steps=1, batch_size=SMALL_DQN["batch_size"])
+        losses.append(model.logger.name_to_value["train/loss"])
+    return losses
+
+
+class EndingToyEnv(ToyEntityEnv):
+    """The toy env with episodes that terminate (so the TD target's ``dones`` matter), some after 5 steps."""
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        obs, reward, _, truncated, info = super().step(action)
+        return obs, reward, truncated or bool(obs[0, 1] > 0.8), False, info
+
+
+@pytest.mark.parametrize("double_q", [False, True])
+def test_with_margin_weight_0_it_gives_the_losses_and_parameters_of_sb3s_train(double_q) -> None:
+    """DQfD.train copies SB3's DQN.train loop (sb3_gpt/dqfd.py says why): with margin weight 0 it must give SB3's
+    losses and parameters step for step; with double_q, those of SB3's loop with a Double DQN target. A change in
+    SB3's loop that the copy misses fails here, at the SB3 version installed. n-step returns, terminations and a
+    gradient clip that acts on every step make every part of the loop count."""
+    settings = {**SMALL_DQN, "n_steps": 3, "max_grad_norm": 0.05, "seed": 3}
+    models = {}
+    for name, cls, kwargs in (("sb3", DQN, {}), ("dqfd", DQfD, {"double_q": double_q, "margin_weight": 0.0,
+                                                                "demonstrations": _demonstrations(50, 0)})):
+        models[name] = cls("MlpPolicy", EndingToyEnv(), **kwargs, **settings)
+        models[name].learn(48)  # the same replay buffer (as many steps as fit before learning_starts = 50)
+        assert models[name]._n_updates == 0
+    assert models["sb3"].replay_buffer.dones[:48].any()
+    if double_q:
+        models["sb3"].q_net_target = DoubleQTarget(models["sb3"].q_net, models["sb3"].q_net_target)
+    initial = {k: v.clone() for k, v in models["sb3"].policy.state_dict().items()}
+    losses = {name: _gradient_steps(model, 20) for name, model in models.items()}
+    assert losses["dqfd"] == losses["sb3"] and len(set(losses["sb3"])) > 1
+    sb3, dqfd = (models[name].policy.state_dict() for name in ("sb3", "dqfd"))
+    assert sb3.keys() == dqfd.keys() and all(torch.equal(sb3[k], dqfd[k]) for k in sb3)
+    assert not all(torch.equal(initial[k], sb3[k]) for k in sb3)  # the 20 steps moved the parameters
 
 
 def test_demonstrations_are_not_saved_and_the_settings_are(make_env, tmp_path) -> None:
