@@ -20,7 +20,9 @@ With a ``VecNormalize`` env the demonstrations are given raw and normalised with
 a batch of them is sampled, as SB3's replay buffer normalises its batches.
 
 The demonstrations are not saved with the model (a large array, and the data is the caller's): a loaded
-``DQfD`` trains without the margin loss until :meth:`DQfD.set_demonstrations` is called again.
+``DQfD`` trains without the margin loss until :meth:`DQfD.set_demonstrations` is called again. The demonstration
+batches are drawn from a generator of the model's own, seeded by ``seed`` / :meth:`DQfD.set_random_seed`, not from
+numpy's global one (which SB3's replay buffer and exploration draw from).
 
 :meth:`DQfD.train` is SB3's ``DQN.train`` loop with the two changes written into it: SB3 computes the TD loss
 inside its loop, with no method to override for the target or the loss, so the loop is copied. The copy is that of
@@ -65,6 +67,7 @@ class DQfD(DQN):
         self.double_q = bool(double_q)
         self._demo_obs: th.Tensor | None = None
         self._demo_actions: th.Tensor | None = None
+        self._demo_rng = np.random.default_rng()  # seeded by set_random_seed (SB3 calls it with `seed` on setup)
         super().__init__(policy, env, **kwargs)
         if demonstrations is not None:
             self.set_demonstrations(*demonstrations)
@@ -88,6 +91,13 @@ class DQfD(DQN):
             raise ValueError(f"demonstration actions in [{acts.min()}, {acts.max()}]; expected 0..{n_actions - 1}")
         self._demo_obs = th.as_tensor(obs, device=self.device)
         self._demo_actions = th.as_tensor(acts, dtype=th.long, device=self.device)
+
+    def set_random_seed(self, seed: int | None = None) -> None:
+        """SB3's seeding (Python, numpy's global generator, torch, the env, the action space), and the generator
+        the demonstration batches are drawn from."""
+        super().set_random_seed(seed)
+        if seed is not None:
+            self._demo_rng = np.random.default_rng(seed)
 
     def margin_loss(self, observations: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """``J_E`` of the module docstring on one batch of observations as the Q-network sees them (normalised, with
@@ -124,8 +134,8 @@ class DQfD(DQN):
                 target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
             observations, n_replay = replay_data.observations, len(replay_data.actions)
             if use_demos:
-                # numpy's generator, seeded by SB3's set_random_seed, keeps runs reproducible
-                picks = th.as_tensor(np.random.randint(0, len(self._demo_actions), demo_batch), device=self.device)
+                picks = th.as_tensor(self._demo_rng.integers(0, len(self._demo_actions), demo_batch),
+                                     device=self.device)
                 observations = th.cat([observations, self._normalize_demo_obs(self._demo_obs[picks])])
             q_values = self.q_net(observations)
             current_q_values = th.gather(q_values[:n_replay], dim=1, index=replay_data.actions.long())
@@ -155,4 +165,4 @@ class DQfD(DQN):
         return th.as_tensor(normalized, dtype=th.float32, device=self.device)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_demo_obs", "_demo_actions"]
+        return [*super()._excluded_save_params(), "_demo_obs", "_demo_actions", "_demo_rng"]

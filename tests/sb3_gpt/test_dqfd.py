@@ -118,6 +118,33 @@ def test_with_margin_weight_0_it_gives_the_losses_and_parameters_of_sb3s_train(d
     assert not all(torch.equal(initial[k], sb3[k]) for k in sb3)  # the 20 steps moved the parameters
 
 
+def test_the_demonstration_batches_draw_nothing_from_numpys_global_generator(make_env) -> None:
+    """SB3's replay buffer draws its batches from numpy's global generator; DQfD draws the demonstration batches
+    from its own, so training with the margin loss leaves the global generator where plain DQN leaves it."""
+    states = {}
+    for name, cls, kwargs in (("dqn", DQN, {}), ("dqfd", DQfD, {"demonstrations": _demonstrations(50, 0)})):
+        model = cls("MlpPolicy", make_env(None), seed=3, **kwargs, **SMALL_DQN)
+        model.learn(48)
+        model.set_random_seed(11)
+        model.train(gradient_steps=5, batch_size=16)
+        states[name] = np.random.get_state()
+    assert states["dqfd"][0] == states["dqn"][0] and np.array_equal(states["dqfd"][1], states["dqn"][1])
+    assert states["dqfd"][2:] == states["dqn"][2:]
+
+
+def test_a_seed_fixes_the_demonstration_batches(make_env) -> None:
+    runs = []
+    for _ in range(2):
+        model = DQfD("MlpPolicy", make_env(None), demonstrations=_demonstrations(50, 0), seed=5, **SMALL_DQN)
+        model.learn(200)
+        runs.append(model.q_net.state_dict())
+    assert all(torch.equal(runs[0][k], runs[1][k]) for k in runs[0])
+    model.set_random_seed(7)  # as a resumed run reseeds (intersection_gym.reproduce.training)
+    first = model._demo_rng.integers(0, 50, 8)
+    model.set_random_seed(7)
+    assert np.array_equal(model._demo_rng.integers(0, 50, 8), first)
+
+
 def test_demonstrations_are_not_saved_and_the_settings_are(make_env, tmp_path) -> None:
     model = DQfD("MlpPolicy", make_env(None), demonstrations=_demonstrations(50, 0), margin=0.5, margin_weight=2.0,
                  **SMALL_DQN)
@@ -125,6 +152,7 @@ def test_demonstrations_are_not_saved_and_the_settings_are(make_env, tmp_path) -
     loaded = DQfD.load(tmp_path / "model.zip", env=make_env(None))
     assert (loaded.margin, loaded.margin_weight) == (0.5, 2.0)
     assert loaded._demo_obs is None  # trains as DQN until set_demonstrations
+    assert isinstance(loaded._demo_rng, np.random.Generator)
     loaded.set_demonstrations(*_demonstrations(10, 1))
     assert loaded._demo_actions.shape == (10,)
 
