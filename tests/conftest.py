@@ -2,11 +2,20 @@
 
 from __future__ import annotations
 
-import gymnasium as gym
-import numpy as np
-import pytest
+import os
 
-import intersection_gym  # noqa: F401 - registers the env
+# Under pytest-xdist (the README's test command, `-n 2`) each worker is a process of its own, one per core: one torch
+# (OpenMP) thread each, in the worker and in the processes it starts, set before anything imports torch. With torch's
+# default of one thread per core in each worker, the workers' spinning threads fight over the cores (the examples
+# trained ~10x slower that way: tests/test_examples.py).
+if "PYTEST_XDIST_WORKER" in os.environ:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import intersection_gym  # noqa: F401, E402 - registers the env
 
 
 @pytest.fixture(autouse=True, scope="session")

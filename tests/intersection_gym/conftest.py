@@ -12,6 +12,15 @@ import pytest
 PRETRAINING_STAGES = ("demos", "gpt", "gpt_dagger", "gpt_no_attention", "gpt_no_attention_dagger")
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Under pytest-xdist (the README's test command, ``-n 2 --dist loadgroup``) a session fixture is made once per
+    worker that uses it: every test that reads :func:`quick_run` goes to one worker (the group ``quick_run``), so the
+    run is made once, not once per worker."""
+    for item in items:
+        if "quick_run" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.xdist_group("quick_run"))
+
+
 @pytest.fixture(scope="session")
 def quick_run(tmp_path_factory) -> Path:
     """The README's main job, as written (the ``quick`` preset as shipped, a relative --out, from the folder it is run

@@ -105,13 +105,15 @@ def test_finished_stages_are_reused_and_a_different_preset_is_refused(quick_run)
         reproduce(load_preset("quick", ["train.steps=1600"]), quick_run, progress=False)
 
 
-def test_a_run_killed_mid_training_resumes_from_its_checkpoint(quick_run, tmp_path, monkeypatch):
+def test_a_run_killed_mid_training_resumes_from_its_checkpoint(quick_run, tmp_path, tmp_path_factory, monkeypatch):
     out = tmp_path / "killed"
     copy_pretraining_stages(quick_run, out)  # finished stages, which neither the killed run nor the resumed one redo
     demos_time = (out / "demos").stat().st_mtime_ns
     gpt_time = (out / "gpt" / "config.json").stat().st_mtime_ns
-    scratch = tmp_path / "tmpdir"  # the temp folder of this run and its workers: SB3 would leave SB3-<time> here
-    scratch.mkdir()
+    # the temp folder of this run and its workers: SB3 would leave SB3-<time> here. A short path: the run's
+    # multiprocessing Manager makes its AF_UNIX socket in it (pymp-*/listener-*, at most 107 bytes), which under
+    # pytest-xdist's longer tmp_path (.../popen-gw0/test_a_run_killed_mid_training0/...) did not fit
+    scratch = tmp_path_factory.mktemp("tmp")
     monkeypatch.setenv("TMPDIR", str(scratch))
     monkeypatch.setattr(tempfile, "tempdir", None)
     command = [sys.executable, "-m", "intersection_gym.reproduce", "--preset", "quick", "--out", str(out),

@@ -33,7 +33,12 @@ def test_a_sweep_of_two_points_by_two_seeds_on_local_ray(quick_run, tmp_path):
     made = (out / "gpt" / "model.safetensors").stat().st_mtime_ns
     args = ["--preset", "quick", "--out", str(out), "--no-progress",
             "--grid", "train.finetune.learning_rate=[3e-5, 1e-4]", *(f"--set={o}" for o in TINY)]
-    assert main(args) == 0
+    try:
+        assert main(args) == 0
+    finally:  # the local Ray that sweep() started in this process (it leaves it running, like ray.init)
+        import ray
+
+        ray.shutdown()
     assert (out / "gpt" / "model.safetensors").stat().st_mtime_ns == made  # reused, not made again
     results = json.loads((out / "sweep" / "results.json").read_text())
     trials = results["trials"]
