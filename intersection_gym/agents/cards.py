@@ -27,7 +27,8 @@ def render_card(card: Mapping[str, Any]) -> str:
     tes = card["tes"]
     history = card.get("history_length", 1)
     lines = [f"### `{card['name']}`", "",
-             f"{card['label']}: `{card['method']}` of a run of preset `{card['preset']}`, on scenario `{card['scenario']}` "
+             f"{card['label']}: `{card['method']}` of a run of preset `{card['preset']}`, "
+             f"on scenario `{card['scenario']}` "
              f"({history} step{'s' if history != 1 else ''} of history; a {card['kind']} agent).", "",
              "| TES episodes | success (%) [95% CI] | collision (%) [95% CI] | timeout (%) [95% CI] | "
              "travel time (s, mean ± std) | collisions with a vehicle hidden 1 s before (% of collisions) |",
