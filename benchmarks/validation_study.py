@@ -1,6 +1,6 @@
 """Recipe exploration on validation seeds only (never TES): docs/results.md, "How the recipe got here".
 
-    python benchmarks/validation_study.py train NAME VARIANT SEED [section.key=value ...] [--gpt DIR]
+    python benchmarks/validation_study.py train NAME VARIANT SEED [section.key=value ...] [--preset P] [--gpt DIR]
                                                 [--demos-in-replay DIR] [--hard-seeds FILE --hard-fraction 0.5]
     python benchmarks/validation_study.py clone DEMONSTRATOR OUT [section.key=value ...] [--episodes 1000] [--epochs 6]
     python benchmarks/validation_study.py refit GPT_CHECKPOINT OUT [--epochs 100] [--d-model 64] [--rollouts 0]
@@ -12,8 +12,9 @@
 
 Overrides come before the options (``argparse`` ends the positional list at the first option).
 
-``train``: one DQN run of the ``paper`` preset with overrides (as ``intersection-gym reproduce --set`` takes them),
-through the reproduction's own ``train_run`` (learning curve on the validation seeds); ``--demos-in-replay`` first
+``train``: one DQN run of a preset (``--preset``, default ``paper``) with overrides (as ``intersection-gym reproduce
+--set`` takes them), through the reproduction's own ``train_run`` (learning curve on the validation seeds);
+``--demos-in-replay`` first
 adds every transition of a demonstration dataset to the replay buffer. ``--hard-seeds`` (a file of TRS seeds,
 one per line) draws that fraction of the training episodes from those seeds (e.g. the ones the clone failed, as
 ``refit`` prints them), the rest from all of TRS as usual. ``--gpt`` names the pretrained checkpoint
@@ -58,6 +59,8 @@ import gymnasium as gym
 import numpy as np
 
 from intersection_gym import ENV_ID
+from intersection_gym.methods import NAMES
+from intersection_gym.reproduce.preset import TRAINED_VARIANTS
 from intersection_gym.scenario_seeds import VALIDATION_SEEDS
 
 OUT = Path("runs/validation_study")
@@ -110,7 +113,7 @@ def train(args: argparse.Namespace) -> None:
                 return observation, info
 
         training.TrainingScenarios = HardScenariosToo
-    preset = load_preset("paper", args.overrides)
+    preset = load_preset(args.preset, args.overrides)
     out = OUT / args.name
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
@@ -346,15 +349,16 @@ def main() -> None:
     commands = parser.add_subparsers(dest="command", required=True)
     p = commands.add_parser("train")
     p.add_argument("name")
-    p.add_argument("variant", choices=["drl_gpt", "gpt_scratch", "mlp"])
+    p.add_argument("variant", choices=TRAINED_VARIANTS)
     p.add_argument("seed", type=int)
     p.add_argument("overrides", nargs="*")
     p.add_argument("--demos-in-replay", default=None)
     p.add_argument("--gpt", default="runs/paper/gpt")
+    p.add_argument("--preset", default="paper", help="a shipped preset's name or a .toml file (default paper)")
     p.add_argument("--hard-seeds", default=None)
     p.add_argument("--hard-fraction", type=float, default=0.5)
     p = commands.add_parser("clone")
-    p.add_argument("demonstrator", choices=["rbs", "fls", "dijkstra", "expert"])
+    p.add_argument("demonstrator", choices=NAMES)
     p.add_argument("out")
     p.add_argument("overrides", nargs="*")
     p.add_argument("--episodes", type=int, default=1000)
@@ -372,7 +376,7 @@ def main() -> None:
     p.add_argument("checkpoints", nargs="+")
     p.add_argument("--episodes", type=int, default=200)
     p = commands.add_parser("baseline")
-    p.add_argument("name", choices=["rbs", "fls", "dijkstra", "expert"])
+    p.add_argument("name", choices=NAMES)
     p.add_argument("--episodes", type=int, default=200)
     p = commands.add_parser("collisions")
     p.add_argument("models", nargs="+")

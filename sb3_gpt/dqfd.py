@@ -40,6 +40,8 @@ import torch as th
 from stable_baselines3 import DQN
 from torch.nn import functional as F
 
+from sb3_gpt.prior_q import PriorQNetwork
+
 
 class DQfD(DQN):
     """DQN with DQfD's large-margin loss on demonstrations. See the module docstring.
@@ -116,6 +118,7 @@ class DQfD(DQN):
 
         The replay batch and the demonstration batch go through the online network in one forward pass."""
         use_demos = self._demo_obs is not None and self.margin_weight > 0.0
+        soft = isinstance(self.q_net, PriorQNetwork)
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         demo_batch = self.demo_batch_size or batch_size
@@ -125,20 +128,25 @@ class DQfD(DQN):
             # For n-step replay, discount factor is gamma**n_steps (when no early termination)
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
             with th.no_grad():
-                next_q_target = self.q_net_target(replay_data.next_observations)
-                if self.double_q:  # the online network picks the next action, the target network values it
+                if soft:  # regularised toward a prior (sb3_gpt.prior_q): the soft value, V = beta logsumexp
+                    next_q_values = self.q_net_target.soft_value(replay_data.next_observations)
+                elif self.double_q:  # the online network picks the next action, the target network values it
                     next_actions = self.q_net(replay_data.next_observations).argmax(dim=1, keepdim=True)
-                    next_q_values = next_q_target.gather(1, next_actions)
+                    next_q_values = self.q_net_target(replay_data.next_observations).gather(1, next_actions)
                 else:  # SB3's: the greedy value of the target network
-                    next_q_values = next_q_target.max(dim=1, keepdim=True).values
+                    next_q_values = self.q_net_target(replay_data.next_observations).max(dim=1, keepdim=True).values
                 target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_q_values
             observations, n_replay = replay_data.observations, len(replay_data.actions)
             if use_demos:
                 picks = th.as_tensor(self._demo_rng.integers(0, len(self._demo_actions), demo_batch),
                                      device=self.device)
                 observations = th.cat([observations, self._normalize_demo_obs(self._demo_obs[picks])])
-            q_values = self.q_net(observations)
-            current_q_values = th.gather(q_values[:n_replay], dim=1, index=replay_data.actions.long())
+            if soft:  # the TD loss is on Q; acting and the margin loss read the score, Q + beta log pi0
+                q, log_prior = self.q_net.q_and_log_prior(observations)
+                q_values, td_q = q + self.q_net.prior_temperature * log_prior, q
+            else:
+                q_values = td_q = self.q_net(observations)
+            current_q_values = th.gather(td_q[:n_replay], dim=1, index=replay_data.actions.long())
             loss = td_loss = F.smooth_l1_loss(current_q_values, target_q_values)
             td_losses.append(td_loss.item())
             if use_demos:

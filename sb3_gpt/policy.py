@@ -23,6 +23,7 @@ from torch import nn
 
 from sb3_gpt.checkpoint import CheckpointError, check_spaces, load_checkpoint, read_checkpoint_config
 from sb3_gpt.model import GPTBackbone, GPTConfig
+from sb3_gpt.prior_q import PriorQNetwork, load_prior
 
 
 class GPTFeaturesExtractor(BaseFeaturesExtractor):
@@ -89,6 +90,12 @@ class GPTQPolicy(DQNPolicy):
         greedy action is the pretrained one for any ``q_init_scale > 0``, while the scale sets the initial action
         gaps and the offset the initial value level, in the units of the env's returns. Finite, ``> 0``
     :param q_init_offset: see ``q_init_scale``. Finite
+    :param prior_temperature: ``beta``; ``> 0`` regularises the Q-learning toward the pretrained policy kept frozen
+        (:class:`~sb3_gpt.prior_q.PriorQNetwork`: greedy action ``argmax Q + beta * log pi0``, a soft TD target
+        under :class:`~sb3_gpt.DQfD`, whose training loop knows it). The Q head then starts at ``q_init_offset``
+        for every action (``q_init_scale`` is unused) and the prior gives the ranking. ``0`` (default): plain DQN
+        Q-values. Needs ``gpt_checkpoint`` for a new agent (without one the prior has fresh weights, which only
+        ``DQN.load`` should see, before it loads the saved ones)
     :param torch_compile: compile both Q-networks with ``torch.compile`` (``nn.Module.compile``). On CPU it makes
         gradient steps and ``predict`` faster after a long compilation on first use (PyTorch caches it on disk), so
         it pays in long runs only (``docs/benchmarks.md`` says how long); needs a C++ compiler. The
@@ -113,6 +120,7 @@ class GPTQPolicy(DQNPolicy):
         freeze_backbone: bool = False,
         q_init_scale: float = 1.0,
         q_init_offset: float = 0.0,
+        prior_temperature: float = 0.0,
         torch_compile: bool = False,
         net_arch: list[int] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
@@ -131,6 +139,8 @@ class GPTQPolicy(DQNPolicy):
             )
         if not math.isfinite(q_init_offset):
             raise ValueError(f"q_init_offset must be a finite number, got {q_init_offset}")
+        if not (math.isfinite(prior_temperature) and prior_temperature >= 0):
+            raise ValueError(f"prior_temperature must be a finite number >= 0, got {prior_temperature}")
         config, pretrained = _resolve_architecture(gpt_checkpoint, gpt_config, observation_space, action_space)
         # read by _build, which DQNPolicy.__init__ calls
         self.gpt_checkpoint = None if gpt_checkpoint is None else str(gpt_checkpoint)
@@ -138,6 +148,7 @@ class GPTQPolicy(DQNPolicy):
         self.backbone_lr_scale = float(backbone_lr_scale)
         self.freeze_backbone = freeze_backbone
         self.q_init_scale, self.q_init_offset = float(q_init_scale), float(q_init_offset)
+        self.prior_temperature = float(prior_temperature)
         self.torch_compile = bool(torch_compile)
         self._pretrained_state = pretrained
         super().__init__(
@@ -158,7 +169,10 @@ class GPTQPolicy(DQNPolicy):
         then make the optimizer with a backbone and a head parameter group."""
         super()._build(lr_schedule)
         if self._pretrained_state is not None:
-            _load_pretrained(self.q_net, self._pretrained_state, self.q_init_scale, self.q_init_offset)
+            if isinstance(self.q_net, PriorQNetwork):
+                load_prior(self.q_net, self._pretrained_state, self.q_init_offset)
+            else:
+                _load_pretrained(self.q_net, self._pretrained_state, self.q_init_scale, self.q_init_offset)
             self.q_net_target.load_state_dict(self.q_net.state_dict())
             self._pretrained_state = None
         backbone = self.q_net.features_extractor
@@ -175,6 +189,14 @@ class GPTQPolicy(DQNPolicy):
         if self.torch_compile:  # in place: the parameter names (state dicts, checkpoints) stay the same
             self.q_net.compile()
             self.q_net_target.compile()
+
+    def make_q_net(self) -> QNetwork:
+        """SB3's ``QNetwork``, or with ``prior_temperature > 0`` a :class:`~sb3_gpt.prior_q.PriorQNetwork`."""
+        if self.prior_temperature == 0:
+            return super().make_q_net()
+        net_args = self._update_features_extractor(self.net_args, features_extractor=None)
+        return PriorQNetwork(**net_args, prior_temperature=self.prior_temperature, gpt_config=self.gpt_config,
+                             share_backbone=self.freeze_backbone).to(self.device)
 
     def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
         """Greedy actions, as SB3's, under ``torch.inference_mode`` (no autograd bookkeeping at all)."""
@@ -197,6 +219,7 @@ class GPTQPolicy(DQNPolicy):
             freeze_backbone=self.freeze_backbone,
             q_init_scale=self.q_init_scale,
             q_init_offset=self.q_init_offset,
+            prior_temperature=self.prior_temperature,
             torch_compile=self.torch_compile,
         )
         return data

@@ -186,7 +186,7 @@ class _RunSource:
 
         import sb3_gpt  # noqa: F401  (registers GPTQPolicy for the zip's policy class)
         from intersection_gym.reproduce.preset import is_finetuned
-        from intersection_gym.reproduce.training import uses_margin_loss
+        from intersection_gym.reproduce.training import uses_dqfd
         from intersection_gym.training_callbacks import load_dqn
 
         model = load_dqn(self.model_path, device="cpu")  # the run's own file
@@ -200,7 +200,7 @@ class _RunSource:
         recipe = {**train.common, **(train.finetune if is_finetuned(self.variant) else train.scratch)}
         recipe.pop("policy_kwargs", None)  # the policy's own record above has them
         dqn = {"kwargs": json_safe(recipe), "history_replay": self.history > 1,
-               "trained_with": "DQfD" if uses_margin_loss(self.preset, self.variant) else "DQN",
+               "trained_with": "DQfD" if uses_dqfd(self.preset, self.variant) else "DQN",
                "steps": int(train.steps)}
         _write_onnx(model.policy, staging / registry.ONNX)
         return policy, dqn
@@ -312,7 +312,8 @@ def _policy_record(policy: Any, where: Path) -> dict[str, Any]:
         raise AgentError(f"{where}: optimizer {params.get('optimizer_class')}; an agent records Adam only")
     extra = {"optimizer_kwargs": params["optimizer_kwargs"]} if params.get("optimizer_kwargs") else {}
     if isinstance(policy, GPTQPolicy):
-        keys = ("gpt_config", "backbone_lr_scale", "freeze_backbone", "q_init_scale", "q_init_offset")
+        keys = ("gpt_config", "backbone_lr_scale", "freeze_backbone", "q_init_scale", "q_init_offset",
+                "prior_temperature")
         return {"class": "GPTQPolicy", "kwargs": json_safe({**{k: params[k] for k in keys}, **extra})}
     if type(policy) is DQNPolicy and params.get("features_extractor_class") is FlattenExtractor:
         return {"class": "MlpPolicy", "kwargs": json_safe({

@@ -479,6 +479,7 @@ _GPT_POLICY_ARGUMENTS: dict[str, _Rule] = {  # sb3_gpt.GPTQPolicy's numbers (it 
     "q_init_offset": (_is_number, "a finite number"),
     "backbone_lr_scale": (lambda v: _is_number(v) and v >= 0, "a finite number >= 0"),
     "freeze_backbone": (lambda v: isinstance(v, bool), "true or false"),
+    "prior_temperature": (lambda v: _is_number(v) and v >= 0, "a finite number >= 0"),
 }
 _SET_BY_PIPELINE = {"self", "policy", "env", "seed", "verbose", "device", "_init_setup_model"}
 

@@ -123,7 +123,7 @@ def train_run(preset: Preset, runs_dir: Path, checkpoint: Path, variant: str, se
         return time.perf_counter() - started
 
     try:
-        algorithm = DQfD if uses_margin_loss(preset, variant) else DQN
+        algorithm = DQfD if uses_dqfd(preset, variant) else DQN
         loaded = load_resumable(partial / "checkpoint", env, algorithm=algorithm, device="cpu")
         if loaded is None:
             model = algorithm("MlpPolicy" if variant == "mlp" else "GPTQPolicy", env, seed=seed, verbose=0,
@@ -136,7 +136,7 @@ def train_run(preset: Preset, runs_dir: Path, checkpoint: Path, variant: str, se
             resumed_at = [*state["resumed_at"], model.num_timesteps]
             seconds_before = state["seconds"]
             model.set_random_seed(seed + model.num_timesteps)  # a fresh, reproducible draw after the resume
-        if algorithm is DQfD:  # demonstrations are not saved with the model: attach them (again, after a resume)
+        if uses_margin_loss(preset, variant):  # demonstrations are not saved with the model: attach them again
             model.set_demonstrations(*demonstration_pairs(checkpoint, history_length(preset, variant)))
         # SB3's own logger would make an empty tempdir/SB3-<time> folder per run; log to the run's folder instead
         log_file = "progress.csv" if loaded is None else f"progress_from_step{model.num_timesteps}.csv"
@@ -208,6 +208,18 @@ def _reported(result: dict, progress: Any, name: str) -> dict:
 def uses_margin_loss(preset: Preset, variant: str) -> bool:
     """Whether a run fine-tunes with DQfD's margin loss: ``drl_gpt`` (``_k<K>``) with ``train.margin_weight > 0``."""
     return is_finetuned(variant) and preset.train.margin_weight > 0
+
+
+def uses_prior(preset: Preset, variant: str) -> bool:
+    """Whether a run fine-tunes regularised toward its clone: ``drl_gpt`` (``_k<K>``) with
+    ``train.finetune.policy_kwargs.prior_temperature > 0`` (``sb3_gpt.prior_q``)."""
+    return is_finetuned(variant) and preset.train.finetune.get("policy_kwargs", {}).get("prior_temperature", 0) > 0
+
+
+def uses_dqfd(preset: Preset, variant: str) -> bool:
+    """Whether a run trains with ``sb3_gpt.DQfD`` rather than SB3's DQN: for the margin loss, or for the soft TD
+    target of a run regularised toward its clone (whose loop DQfD's ``train`` has)."""
+    return uses_margin_loss(preset, variant) or uses_prior(preset, variant)
 
 
 def demonstration_pairs(checkpoint: Path, context_length: int) -> tuple[np.ndarray, np.ndarray]:

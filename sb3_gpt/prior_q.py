@@ -1,0 +1,111 @@
+"""``PriorQNetwork``: the Q-network of Q-learning regularised toward a fixed prior policy (the behaviour clone).
+
+Fine-tuning a cloned Q-network with DQN rewrites the clone's ranking of the actions wherever the TD updates reach,
+whether or not the data there says the clone was wrong (measured in ``docs/results.md``). KL-regularised RL keeps
+the prior as a separate, frozen term instead: it maximises the return minus ``beta`` times the KL divergence of
+the policy from the prior ``pi0`` at every step, whose optimal policy is
+
+    pi(a | s)  proportional to  pi0(a | s) * exp(Q(s, a) / beta)
+
+with the soft Bellman equation (Haarnoja et al. 2017; with a prior policy: Galashov et al., ICLR 2019)
+
+    Q(s, a) = r + gamma * V(s'),    V(s') = beta * log sum_a' pi0(a' | s') exp(Q(s', a') / beta).
+
+This network computes ``score(s, a) = Q(s, a) + beta * log pi0(a | s)`` (:meth:`PriorQNetwork.forward`): its
+argmax is the mode of ``pi`` (what SB3's greedy ``predict`` returns), and ``V = beta * logsumexp(score / beta)``.
+The Q head starts at zero, so before any update the greedy action is the prior's. Where the prior is sure
+(``log pi0`` far apart), overriding it needs a large difference in ``Q``, that is, evidence in the data; where it
+hesitates, a small difference does. ``beta -> 0`` is Q-learning; a large ``beta`` keeps the clone.
+
+``pi0`` is a frozen copy of the pretrained GPT (backbone and action head), kept in the state dict so a saved model
+carries its prior. With a frozen backbone the prior reads the same features as the Q head and costs one Linear;
+otherwise it is a second backbone, evaluated without gradients. Non-deterministic ``predict`` (what SB3's DQN
+calls to act while training, before its epsilon-greedy) samples ``pi``, so exploration concentrates where the
+prior hesitates.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.dqn.policies import QNetwork
+from torch import nn
+
+from sb3_gpt.model import GPTBackbone, GPTConfig
+
+
+class PriorQNetwork(QNetwork):
+    """SB3's ``QNetwork`` (features extractor, one Linear Q head) plus a frozen prior policy; see the module
+    docstring.
+
+    :param prior_temperature: ``beta > 0``, in the units of the env's rewards
+    :param gpt_config: the prior's architecture (that of the features extractor's backbone)
+    :param share_backbone: the prior reads the features extractor's output (right when that backbone is frozen)
+    """
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Discrete,
+                 features_extractor: BaseFeaturesExtractor, features_dim: int, *, prior_temperature: float,
+                 gpt_config: GPTConfig, share_backbone: bool, **kwargs: Any) -> None:
+        super().__init__(observation_space, action_space, features_extractor, features_dim, **kwargs)
+        if not prior_temperature > 0:
+            raise ValueError(f"prior_temperature must be > 0, got {prior_temperature}")
+        self.prior_temperature = float(prior_temperature)
+        self.share_backbone = bool(share_backbone)
+        self.prior_backbone = None if share_backbone else GPTBackbone(gpt_config)
+        self.prior_head = nn.Linear(features_dim, int(action_space.n))
+        for module in (self.prior_backbone, self.prior_head):
+            if module is not None:
+                module.requires_grad_(False)
+
+    def q_and_log_prior(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """:return: ``(Q(s, .), log pi0(. | s))``, each ``(B, A)``; no gradient flows into the prior"""
+        features = self.extract_features(obs, self.features_extractor)
+        if self.share_backbone:
+            prior_features = features.detach()
+        else:
+            with th.no_grad():
+                prior_features = self.prior_backbone(obs.float(), last_only=True)[:, 0]
+        with th.no_grad():
+            log_prior = th.log_softmax(self.prior_head(prior_features), dim=1)
+        return self.q_net(features), log_prior
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        """:return: ``score = Q + beta * log pi0``, ``(B, A)``: what acting and the TD target read"""
+        q, log_prior = self.q_and_log_prior(obs)
+        return q + self.prior_temperature * log_prior
+
+    def soft_value(self, obs: th.Tensor) -> th.Tensor:
+        """:return: ``V(s) = beta * logsumexp(score / beta)``, ``(B, 1)``"""
+        beta = self.prior_temperature
+        return beta * th.logsumexp(self(obs) / beta, dim=1, keepdim=True)
+
+    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        """The mode of ``pi`` (deterministic), else a sample of it."""
+        scores = self(observation)
+        if deterministic:
+            return scores.argmax(dim=1).reshape(-1)
+        return th.distributions.Categorical(logits=scores / self.prior_temperature).sample().reshape(-1)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(prior_temperature=self.prior_temperature, share_backbone=self.share_backbone)
+        return data
+
+
+def load_prior(q_net: PriorQNetwork, gpt_state: dict[str, th.Tensor], q_offset: float) -> None:
+    """Put a pretrained GPT's weights into ``q_net``: the backbone into the features extractor (and into the prior's
+    own backbone, if any), the action head into the prior's head; the Q head starts at ``Q = q_offset`` for every
+    action, so the greedy action is the prior's."""
+    backbone = {k.removeprefix("backbone."): v for k, v in gpt_state.items() if k.startswith("backbone.")}
+    q_net.features_extractor.backbone.load_state_dict(backbone, strict=True)
+    if q_net.prior_backbone is not None:
+        q_net.prior_backbone.load_state_dict(backbone, strict=True)
+    q_net.prior_head.load_state_dict({"weight": gpt_state["action_head.weight"], "bias": gpt_state["action_head.bias"]},
+                                     strict=True)
+    head = q_net.q_net[0]
+    with th.no_grad():
+        head.weight.zero_()
+        head.bias.fill_(q_offset)
