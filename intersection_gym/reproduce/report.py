@@ -325,6 +325,11 @@ def _markdown(preset: Preset, meta: Mapping[str, Any], tables: Mapping[str, Any]
     if preset.train.margin_weight > 0:
         lines += [f"DRL-GPT fine-tuning: DQfD (`sb3_gpt.DQfD`: Double DQN targets plus the large-margin loss on the "
                   f"pretraining pairs, margin {preset.train.margin}, weight {preset.train.margin_weight})."]
+    beta = preset.train.finetune.get("policy_kwargs", {}).get("prior_temperature", 0)
+    if beta > 0:
+        lines += [f"DRL-GPT fine-tuning: Q-learning regularised toward the clone (`sb3_gpt.prior_q`: the return minus "
+                  f"{beta:g} x the KL divergence from the frozen clone's policy at every step; soft TD targets; the "
+                  f"greedy action maximises Q + {beta:g} log pi_clone)."]
     lines += [""]
     if tables["transfer"]:
         lines += ["## Transfer: trained on the preset's env, evaluated elsewhere (TES seeds)", "",
