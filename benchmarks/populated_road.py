@@ -5,7 +5,7 @@
 Each variant is an ``initial_road`` and a ``warmup`` (seconds), e.g. ``empty:20`` (the default), ``empty:120`` (a
 road close to steady state, the reference of what a long warm-up gives) or ``populated:5``. For every variant the
 same validation seeds (``intersection_gym.scenario_seeds.VALIDATION_SEEDS`` from ``--first-seed``) are played with
-SUMO's driver as the ego (``ego.control="sumo"``: no policy in the loop), and the true world (``env.snapshot``) is
+SUMO's driver as the ego (``ego.control="simulator"``: no policy in the loop), and the true world (``env.snapshot``) is
 read at the ego's insertion and at every decision of the first ``--window`` seconds. Per arm: vehicles per km on
 the approach and exit lanes, their mean speed, and the queue (approach vehicles slower than 0.1 m/s, SUMO's halting
 threshold); vehicles inside the junction box; then the ego's outcome. Each cell is the mean over episodes; the
@@ -56,7 +56,7 @@ def road_state(snapshot, geometry) -> dict[str, float]:
 def measure(initial_road: str, warmup: float, seeds: range, window: float) -> dict[str, np.ndarray]:
     """Per episode: the road at insertion (``<key>@0``), its mean over the first ``window`` seconds
     (``<key>@window``), the ego's outcome and travel time (NaN unless it arrived) and the reset time (ms)."""
-    env = gym.make("UnsignalisedIntersection-v0", ego={"control": "sumo"},
+    env = gym.make("UnsignalisedIntersection-v0", ego={"control": "simulator"},
                    traffic={"initial_road": initial_road, "warmup": warmup})
     records: dict[str, list[float]] = {}
     try:

@@ -17,6 +17,7 @@ import math
 import numbers
 import os
 import sys
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -56,10 +57,13 @@ class _ReadOnlyDict(dict):
 
 
 def _opt(default: Any, doc: str, *, low: float | None = None, high: float | None = None,
-         low_open: bool = False, choices: tuple[Any, ...] | None = None, optional: type | None = None) -> Any:
+         low_open: bool = False, choices: tuple[Any, ...] | None = None, optional: type | None = None,
+         deprecated: Mapping[str, str] | None = None) -> Any:
     """A dataclass field whose metadata drives validation and the reference docs. ``optional=float`` (with a
-    ``None`` default): ``None`` or a number within the bounds."""
-    meta = {"doc": doc, "low": low, "high": high, "low_open": low_open, "choices": choices, "optional": optional}
+    ``None`` default): ``None`` or a number within the bounds. ``deprecated`` maps an old name of a choice to the
+    choice it now means: still accepted, with a ``DeprecationWarning``, and stored as the new name."""
+    meta = {"doc": doc, "low": low, "high": high, "low_open": low_open, "choices": choices, "optional": optional,
+            "deprecated": dict(deprecated or {})}
     if isinstance(default, dict):
         return field(default_factory=lambda: dict(default), metadata=meta)
     return field(default=default, metadata=meta)
@@ -111,16 +115,18 @@ class TrafficConfig:
 
 @dataclass(frozen=True)
 class EgoConfig:
-    control: str = _opt("agent", "`agent`: the action commands the ego, SUMO's safety checks and right-of-way "
-                        "are off so it can collide; `sumo`: SUMO's driver model drives the ego (the expert) "
-                        "and the action is ignored", choices=("agent", "sumo"))
+    control: str = _opt("agent", "`agent`: the action commands the ego (on SUMO its safety checks and right-of-way "
+                        "are off, so it can collide); `simulator`: the simulator's own driver drives the ego (the "
+                        "expert: SUMO's driver model, or highway-env's IDM on the highway backend) and the action "
+                        "is ignored; `sumo`, this value's old name, is deprecated", choices=("agent", "simulator"),
+                        deprecated={"sumo": "simulator"})
     initial_speed: float = _opt(8.0, "speed at insertion (m/s)", low=0.0)
     max_speed: float = _opt(13.89, "maximum speed (m/s), also the efficiency reward's scale", low=0.0,
                             low_open=True)
     max_accel: float = _opt(3.0, "physical acceleration limit (m/s^2)", low=0.0, low_open=True)
     max_decel: float = _opt(4.5, "physical deceleration limit (m/s^2, positive)", low=0.0, low_open=True)
     emergency_decel: float = _opt(9.0, "SUMO backend: the ego's `emergencyDecel` (m/s^2), how hard SUMO's driver "
-                                  "may brake in an emergency (`ego.control='sumo'`); at least `max_decel` is used",
+                                  "may brake in an emergency (`ego.control='simulator'`); at least `max_decel` is used",
                                   low=0.0, low_open=True)
     length: float = _opt(5.0, "vehicle length (m)", low=1.0, high=20.0)
     width: float = _opt(1.8, "vehicle width (m)", low=0.5, high=4.0)
@@ -258,6 +264,11 @@ def _check_value(key: str, f: dataclasses.Field, value: Any) -> Any:
     if meta.get("optional") is not None:
         return None if value is None else _check_number(key, value, meta, integer=meta["optional"] is int)
     if meta.get("choices") is not None:
+        if isinstance(value, str) and value in meta.get("deprecated", {}):
+            new = meta["deprecated"][value]
+            warnings.warn(f"{key} = {value!r} is deprecated; use {key} = {new!r}, which means the same",
+                          DeprecationWarning, stacklevel=_outside_the_package())
+            value = new
         # the choice itself is stored: a numpy string becomes a str, and an array of one string is refused
         matches = [choice for choice in meta["choices"] if isinstance(value, type(choice)) and value == choice]
         if not matches:
@@ -272,6 +283,16 @@ def _check_value(key: str, f: dataclasses.Field, value: Any) -> Any:
     if isinstance(default, float) and not (key in _PER_ARM_FIELDS and isinstance(value, Mapping)):
         return _check_number(key, value, meta, integer=False)
     return value  # mappings are checked by _validate
+
+
+def _outside_the_package() -> int:
+    """The ``stacklevel`` of a warning raised by this module's caller that points at the first frame outside this
+    package and Gymnasium (the user's ``gym.make`` or ``from_dict``), so that Python's default filters show it."""
+    frame, level = sys._getframe(2), 2  # the frame that calls warnings.warn, then its callers
+    while frame is not None and frame.f_globals.get("__name__", "").partition(".")[0] in ("intersection_gym",
+                                                                                            "gymnasium"):
+        frame, level = frame.f_back, level + 1
+    return level
 
 
 def _check_mapping(key: str, value: Any, allowed: tuple[str, ...], meta: Mapping[str, Any]) -> dict[str, float]:

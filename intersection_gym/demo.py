@@ -28,7 +28,7 @@ POLICIES = {"accelerate": ACCELERATE, "keep": KEEP, "decelerate": DECELERATE, "s
 
 def run_policy(name: str, episodes: int, first_seed: int) -> dict[str, int]:
     """Outcome counts of ``episodes`` episodes (seeds ``first_seed``...) with a constant action or SUMO's driver."""
-    overrides = {"ego": {"control": "sumo"}} if name == "sumo" else {}
+    overrides = {"ego": {"control": "simulator"}} if name == "sumo" else {}
     env = gym.make(ENV_ID, **overrides)
     counts = {"success": 0, "collision": 0, "timeout": 0}
     try:
@@ -42,7 +42,7 @@ def run_policy(name: str, episodes: int, first_seed: int) -> dict[str, int]:
 
 def write_gif(path: Path, seed: int) -> int:
     """Render one episode of SUMO's driver as the ego into ``path`` (written atomically); return its frames."""
-    env = gym.make(ENV_ID, render_mode="rgb_array", ego={"control": "sumo"})
+    env = gym.make(ENV_ID, render_mode="rgb_array", ego={"control": "simulator"})
     frames = []
 
     def draw(*_: object) -> None:

@@ -14,7 +14,8 @@ from intersection_gym.actions import action_accelerations, action_space, discret
 from intersection_gym.backends.base import Backend, SimulatorError
 from intersection_gym.config import ROUTES, ConfigError, IntersectionConfig
 from intersection_gym.episode_summary import EpisodeRecorder
-from intersection_gym.observation import FEATURES, ObservationBuilder, env_observation_space, nearest_gap
+from intersection_gym.gaps import nearest_gap
+from intersection_gym.observation import FEATURES, ObservationBuilder, env_observation_space
 from intersection_gym.reward import reward_terms
 from intersection_gym.snapshot import WorldSnapshot
 
@@ -69,8 +70,9 @@ class UnsignalisedIntersectionEnv(gym.Env):
     | 3   | hard brake  | ``action.hard_brake`` = -4.5 m/s^2 (only with ``with_hard_brake``) |
 
     The command is held for the decision period; speed stays within ``[0, ego.max_speed]`` and the acceleration
-    within ``[-ego.max_decel, ego.max_accel]``. With ``ego.control="sumo"`` SUMO's driver drives the ego (the
-    expert), the action is ignored and ``info["expert_action"]`` holds its discretised acceleration.
+    within ``[-ego.max_decel, ego.max_accel]``. With ``ego.control="simulator"`` the simulator's own driver drives
+    the ego (the expert: SUMO's driver model, or highway-env's IDM on the highway backend), the action is ignored and
+    ``info["expert_action"]`` holds its discretised acceleration.
 
     ## Observation Space
 
@@ -137,9 +139,9 @@ class UnsignalisedIntersectionEnv(gym.Env):
     (m, ``inf`` on an empty road), ``position`` (x, y in m), ``heading``, ``route``, ``route_progress``,
     ``route_length``, ``rewards``; ``collision_with`` after a collision; ``ssm`` with ``simulation.ssm=True``: SUMO's
     SSM device's ``minTTC``, ``maxDRAC`` and ``minPET`` over the episode so far (s, m/s^2, s; ``inf``/``0`` before
-    any conflict is logged); ``expert_action`` with ``ego.control="sumo"``; ``hidden_vehicles``: vehicles within the
-    sensing range that the observation does not show because they were occluded or missed (for analysis: a policy
-    must not read it). After ``reset`` also
+    any conflict is logged); ``expert_action`` with ``ego.control="simulator"``; ``hidden_vehicles``: vehicles within
+    the sensing range that the observation does not show because they were occluded or missed (for analysis: a
+    policy must not read it). After ``reset`` also
     ``simulator_seed`` (the seed SUMO or highway-env got, drawn from the reset seed). At the last step,
     ``episode_summary`` (:class:`~intersection_gym.episode_summary.EpisodeSummary` as a dict).
 
@@ -158,7 +160,8 @@ class UnsignalisedIntersectionEnv(gym.Env):
     * v0: initial version (SUMO 1.28 through libsumo; highway-env 1.12 backend). Later additions leave the default
       config's episodes bit-identical: partial observability (``observation.perception_range``, ``occlusion``,
       ``noise``, ``dropout``, ``speed_scale``), mixed drivers (``traffic.drivers``), named scenarios,
-      ``info["hidden_vehicles"]``, and the populated start (``traffic.initial_road``).
+      ``info["hidden_vehicles"]``, and the populated start (``traffic.initial_road``). ``ego.control="sumo"`` is
+      now ``"simulator"`` (the old name is still accepted, with a ``DeprecationWarning``).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
@@ -258,7 +261,7 @@ class UnsignalisedIntersectionEnv(gym.Env):
             raise ValueError(f"action = {action!r} is invalid; expected an integer in [0, {self.action_space.n - 1}] "
                              f"({', '.join(f'{i}={a:+.1f} m/s^2' for i, a in enumerate(self._accelerations))})")
         config = self._episode_config
-        command = None if config.ego.control == "sumo" else float(self._accelerations[int(action)])
+        command = None if config.ego.control == "simulator" else float(self._accelerations[int(action)])
         speed_before = self._snapshot.ego.speed
         self._episode_context["decision"] += 1
         try:
@@ -277,7 +280,7 @@ class UnsignalisedIntersectionEnv(gym.Env):
         self._recorder.record_detections(self._observer.detected)
         self._history.append(observation)
         info = self._info(snapshot, gap, rewards)
-        if config.ego.control == "sumo":
+        if config.ego.control == "simulator":
             mean_accel = (snapshot.ego.speed - speed_before) / config.simulation.decision_period
             info["expert_action"] = int(discretise_acceleration(mean_accel, config.action))
         if terminated or truncated:

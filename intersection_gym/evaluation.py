@@ -11,7 +11,8 @@ Seeds: :mod:`intersection_gym.scenario_seeds` (TRS for training and tuning, TES 
 The command line, ``intersection-gym evaluate``, is :mod:`intersection_gym.evaluation_cli`; several simulator
 processes, :mod:`intersection_gym.parallel_evaluation` (which builds on this module, not the other way round).
 
-``expert`` is SUMO's own driver as the ego (``ego.control="sumo"``; the actions are ignored).
+``expert`` is the simulator's own driver as the ego (:class:`SimulatorDriverPolicy`, ``ego.control="simulator"``:
+SUMO's driver, or highway-env's IDM on the highway backend; the actions are ignored).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import json
 import math
 import statistics
 import time
+import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -45,12 +47,15 @@ EPISODE_COLUMNS = ("method", "seed", "outcome", "route", "travel_time", "decisio
                    "mean_gap", "mean_speed", "sudden_brakes", "max_deceleration", "predict_ms_mean")
 
 
-class SumoDriver:
-    """The expert: the env drives the ego with SUMO's own driver (``ego.control="sumo"``); this ``predict``
-    returns a placeholder action the env ignores. Unlike the baselines, the expert uses privileged simulator
-    knowledge (SUMO's junction logic sees every vehicle's plan)."""
+class SimulatorDriverPolicy:
+    """The ``expert`` method of the evaluation tables: the env drives the ego with the simulator's own driver
+    (:attr:`config_overrides`, ``ego.control="simulator"``); this ``predict`` returns a placeholder action the env
+    ignores. Unlike the baselines, the expert uses privileged simulator knowledge (SUMO's junction logic sees every
+    vehicle's plan). The same driver records demonstrations as
+    :class:`~intersection_gym.data.expert.SimulatorDriverDemonstrator`.
+    """
 
-    config_overrides = {"ego": {"control": "sumo"}}
+    config_overrides = {"ego": {"control": "simulator"}}
 
     def __init__(self, config: IntersectionConfig | None = None) -> None:
         self.config = config
@@ -61,6 +66,17 @@ class SumoDriver:
         return (np.int64(KEEP) if single else np.full(len(obs), KEEP, dtype=np.int64)), state
 
 
+_RENAMED = {"SumoDriver": "SimulatorDriverPolicy"}  # old name -> new name, importable until the old one goes
+
+
+def __getattr__(name: str) -> Any:
+    if name in _RENAMED:
+        warnings.warn(f"intersection_gym.evaluation.{name} is deprecated; use {_RENAMED[name]} (the same class)",
+                      DeprecationWarning, stacklevel=2)
+        return globals()[_RENAMED[name]]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 METHODS = NAMES  # every name make_decision_maker takes (intersection_gym.methods.REGISTRY)
 DEFAULT_METHODS = DEFAULT_NAMES  # what the command line evaluates without --methods
 
@@ -68,7 +84,7 @@ DEFAULT_METHODS = DEFAULT_NAMES  # what the command line evaluates without --met
 def method_config(method: str, env_config_or_overrides: IntersectionConfig | Mapping[str, Any] | None = None
                   ) -> IntersectionConfig:
     """The env config a method is evaluated under: the class's ``config_overrides`` on top (the expert switches the
-    ego to SUMO's driver)."""
+    ego to the simulator's own driver)."""
     config = IntersectionConfig.coerce(env_config_or_overrides)
     overrides = getattr(registered_method(method).load(), "config_overrides", None)
     return config.updated(overrides) if overrides else config

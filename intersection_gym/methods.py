@@ -13,7 +13,7 @@ import importlib
 from dataclasses import dataclass
 from typing import Any
 
-EXPERT = "expert"  # SUMO's own driver as the ego: the ADE/FDE reference of every evaluation
+EXPERT = "expert"  # the simulator's own driver as the ego: the ADE/FDE reference of every evaluation
 
 
 @dataclass(frozen=True)
@@ -27,7 +27,8 @@ class Method:
     :param default: evaluated when no list is given (``intersection-gym evaluate`` without ``--methods``, a preset
         without ``evaluate.baselines``)
     :param acts: it decides from the observation through the agent's actions, so it can label any state (DAgger,
-        ``demos.privileged``); false for SUMO's driver, which drives the ego itself and labels only its own episodes
+        ``demos.privileged``); false for the simulator's driver, which drives the ego itself and labels only its own
+        episodes
     """
 
     name: str
@@ -49,7 +50,8 @@ REGISTRY: dict[str, Method] = {method.name: method for method in (
     # evaluated on request (--methods occlusion_aware): the default set is the paper's baselines and the expert
     Method("occlusion_aware", "Occlusion-aware rule (creeps to see)",
            "intersection_gym.baselines:OcclusionAwarePolicy", default=False),
-    Method(EXPERT, "Expert (SUMO driver, sees everything)", "intersection_gym.evaluation:SumoDriver", acts=False),
+    Method(EXPERT, "Expert (SUMO driver, sees everything)", "intersection_gym.evaluation:SimulatorDriverPolicy",
+           acts=False),
 )}
 
 NAMES = tuple(REGISTRY)

@@ -18,7 +18,7 @@ then ``decision_period / step_length`` steps of ``road.act(); road.step(step_len
 - Ego, ``ego.control="agent"``: highway-env's lane-following steering along its route's lanes, longitudinal
   acceleration exactly the command within ``[-ego.max_decel, ego.max_accel]`` and speed within
   ``[0, ego.max_speed]``. No yielding: the agent is responsible.
-- Ego, ``ego.control="sumo"`` (the simulator's own driver): an :class:`IntersectionIDMVehicle` on the route, with
+- Ego, ``ego.control="simulator"`` (the simulator's own driver): an :class:`IntersectionIDMVehicle` on the route, with
   highway-env's yielding rules, within ``ego.max_accel`` and ``[0, ego.max_speed]``; it brakes as the IDM does (up
   to 6 m/s^2), not only to ``ego.max_decel``.
 - Background traffic: per arm and simulator step, a new vehicle with probability
@@ -189,7 +189,7 @@ class CommandedEgo(ControlledVehicle):
 
 
 class DriverEgo(IntersectionIDMVehicle):
-    """The ego under ``ego.control="sumo"``: highway-env's IDM and yielding rules, with ``ego.max_accel`` and
+    """The ego under ``ego.control="simulator"``: highway-env's IDM and yielding rules, with ``ego.max_accel`` and
     ``ego.max_speed`` as limits and no reversing. Braking stays the IDM's own (up to ``ACC_MAX`` = 6 m/s^2), as
     SUMO's driver may brake beyond ``decel`` in an emergency: held to ``ego.max_decel`` (4.5) it rear-ends
     leaders that the yielding rule stops at 6 m/s^2."""
@@ -542,7 +542,7 @@ class HighwayBackend(Backend):
     def _insert_ego(self) -> None:
         config = self.config
         limits = _EgoLimits(config)
-        ego_class = DriverEgo if config.ego.control == "sumo" else CommandedEgo
+        ego_class = DriverEgo if config.ego.control == "simulator" else CommandedEgo
         position, heading = self._spawn_position(EGO_ENTRY_ARM, config.ego.length)
         self.ego = ego_class(self.road, position, heading, config.ego.initial_speed, config.ego.length,
                              config.ego.width, limits)

@@ -129,7 +129,7 @@ def rectangle_clearances(centres: np.ndarray, headings: np.ndarray, length: floa
                          other: tuple[float, float, float, float, float]) -> np.ndarray:
     """Clearance (m; 0 where they overlap) between each of the rectangles ``centres[i]``, ``headings[i]`` of
     ``length`` x ``width`` and the rectangle ``other = (x, y, heading, length, width)``: vectorised
-    :func:`~intersection_gym.observation.rectangle_clearance` (separating axes of both boxes; nearest at a corner
+    :func:`~intersection_gym.gaps.rectangle_clearance` (separating axes of both boxes; nearest at a corner
     of one of them)."""
     ox, oy, oh, ol, ow = other
     signs = np.array([(1, 1), (-1, 1), (-1, -1), (1, -1)], dtype=np.float64)

@@ -2,11 +2,11 @@
 
 The expert uses privileged simulator knowledge: SUMO's own driver model drives the ego (Krauss car following,
 SUMO's right-of-way logic at the junction, the default speed mode 31 with its safety checks), through the env's
-``ego.control="sumo"``. It does not look at the observation; after every decision period the env labels what it
-did, ``info["expert_action"]``: the period's mean acceleration discretised by
-:func:`intersection_gym.actions.discretise_acceleration`, the same rule the real-data converters use. An episode of
-demonstration is then exactly what the agent's env records: observations ``(T+1, N, F)``, those labels ``(T,)``,
-the env's rewards, terminations, truncations and selected infos.
+``ego.control="simulator"`` (on the highway backend highway-env's IDM drives instead). It does not look at the
+observation; after every decision period the env labels what it did, ``info["expert_action"]``: the period's mean
+acceleration discretised by :func:`intersection_gym.actions.discretise_acceleration`, the same rule the real-data
+converters use. An episode of demonstration is then exactly what the agent's env records: observations
+``(T+1, N, F)``, those labels ``(T,)``, the env's rewards, terminations, truncations and selected infos.
 
 Seeds. Demonstrations come from the training scenario seeds (TRS, :data:`TRAIN_SEEDS` = 0 .. 699,999, from
 :mod:`intersection_gym.scenario_seeds`); the evaluation's test scenarios (TES) start at :data:`TEST_SEED_START` =
@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -46,11 +47,13 @@ FAR_FROM_COMMAND = 0.5  # m/s^2: a step whose realised acceleration is further t
 EXPERT_NAME = "sumo-driver"
 
 
-class SumoExpert:
-    """SUMO's own driver as the demonstrator (privileged: it sees the simulator, not the observation).
+class SimulatorDriverDemonstrator:
+    """The simulator's own driver as the demonstrator that records demonstrations (privileged: it sees the
+    simulator, not the observation). The same driver as an evaluated method is
+    :class:`~intersection_gym.evaluation.SimulatorDriverPolicy`.
 
     :param config: an :class:`~intersection_gym.config.IntersectionConfig` or nested mapping; ``overrides`` as for
-        ``gym.make``. ``ego.control`` is set to ``"sumo"`` (asking for ``"agent"`` raises); observations are stored
+        ``gym.make``. ``ego.control`` is set to ``"simulator"`` (asking for ``"agent"`` raises); observations are stored
         per step, so ``observation.history_length`` must be 1 (the pretraining builds histories itself).
     """
 
@@ -59,21 +62,22 @@ class SumoExpert:
     def __init__(self, config: IntersectionConfig | Mapping[str, Any] | None = None, **overrides: Any) -> None:
         base = IntersectionConfig.coerce(config)
         if _asks_for_agent(config, overrides):
-            raise ConfigError("the expert drives with ego.control='sumo'; leave ego.control out of its config")
-        self.config = base.updated(overrides).updated({"ego": {"control": "sumo"}})
+            raise ConfigError("the expert drives with ego.control='simulator'; leave ego.control out of its config")
+        self.config = base.updated(overrides).updated({"ego": {"control": "simulator"}})
         if self.config.observation.history_length != 1:
             raise ConfigError(f"observation.history_length = {self.config.observation.history_length}: "
                               "demonstrations store one (N, F) observation per step; use 1")
 
     def make_env(self) -> gym.Env:
-        """The env SUMO's driver drives (``ego.control="sumo"``; actions passed to ``step`` are ignored)."""
+        """The env the simulator's driver drives (``ego.control="simulator"``; actions passed to ``step`` are
+        ignored)."""
         return gym.make(ENV_ID, config=self.config)
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]:
         """SB3's interface, so ``evaluate_policy(expert, expert.make_env())`` measures the expert. The returned
-        action is a placeholder (``keep``): in the expert's env SUMO drives and the action is ignored; the label
-        of what the expert did appears afterwards in ``info["expert_action"]``."""
+        action is a placeholder (``keep``): in the expert's env the simulator drives and the action is ignored; the
+        label of what the expert did appears afterwards in ``info["expert_action"]``."""
         batch = np.asarray(observation).ndim > 2
         action = np.full(len(observation), KEEP) if batch else np.array(KEEP)
         return action, state
@@ -92,8 +96,8 @@ def record_episode(env: gym.Env, seed: int, act: Callable[[np.ndarray, bool], in
 
     :param act: ``act(observation, first_decision_of_the_episode) -> action`` passed to ``env.step``.
     :param label: the action stored for a step, from the action taken and the step's ``info``; default: the action
-        taken (a demonstrator that acts through the agent's actions, e.g. a baseline's ``predict``). The SUMO expert
-        labels with ``info["expert_action"]`` instead (its env ignores the action).
+        taken (a demonstrator that acts through the agent's actions, e.g. a baseline's ``predict``). The simulator's
+        driver labels with ``info["expert_action"]`` instead (its env ignores the action).
     :return: the episode (its ``metadata``: outcome, route, travel time, return) and the env's episode summary
     """
     observations, actions, rewards, terminations, truncations = [], [], [], [], []
@@ -192,7 +196,7 @@ def collect(
     if out is not None:
         resolve_dataset_id(out, "sumo-expert", dataset_id)  # a bad id fails now, not after the collection
     max_seeds = 2 * episodes + 100 if max_seeds is None else max_seeds
-    expert = SumoExpert(config, **dict(overrides or {}))
+    expert = SimulatorDriverDemonstrator(config, **dict(overrides or {}))
     kept: list[Episode] = []
     outcomes = {"success": 0, "collision": 0, "timeout": 0, "error": 0}
     failed: dict[str, str] = {}
@@ -255,7 +259,7 @@ def collect(
             metadata={
                 "algorithm": EXPERT_NAME,
                 "expert": {"name": EXPERT_NAME, "privileged": True,
-                           "description": "SUMO's own driver drives the ego (ego.control='sumo', speed mode 31: "
+                           "description": "SUMO's own driver drives the ego (ego.control='simulator', speed mode 31: "
                                           "Krauss car following, SUMO's right-of-way logic); the label is the "
                                           "decision period's mean acceleration, discretised",
                            "label_rule": "intersection_gym.actions.discretise_acceleration",
@@ -319,7 +323,7 @@ def label_fit(episodes: Sequence[Any], config: IntersectionConfig, far: float = 
 def replay(episodes: Sequence[Any], config: IntersectionConfig) -> dict[str, Any]:
     """Replay each episode's labels open-loop, from the same seed, in the agent-controlled env.
 
-    :param episodes: episodes with ``seed`` (from :meth:`SumoExpert.demonstrate`), ``actions`` and
+    :param episodes: episodes with ``seed`` (from :meth:`SimulatorDriverDemonstrator.demonstrate`), ``actions`` and
         ``infos["position"]``
     :return: over the replays: ``episodes``; ``outcomes`` when the labels run out (``success``: arrived,
         ``collision``, ``timeout``, ``not_arrived``: still driving); ``ade``/``fde``: mean and max of the average
@@ -356,6 +360,17 @@ def replay(episodes: Sequence[Any], config: IntersectionConfig) -> dict[str, Any
             "ade_mean": float(np.mean(ade)) if ade else math.nan, "ade_max": float(np.max(ade)) if ade else math.nan,
             "fde_mean": float(np.mean(fde)) if fde else math.nan, "fde_max": float(np.max(fde)) if fde else math.nan,
             "same_trajectory": close / count if count else math.nan}
+
+
+_RENAMED = {"SumoExpert": "SimulatorDriverDemonstrator"}  # old name -> new name, importable until the old one goes
+
+
+def __getattr__(name: str) -> Any:
+    if name in _RENAMED:
+        warnings.warn(f"intersection_gym.data.expert.{name} is deprecated; use {_RENAMED[name]} (the same class)",
+                      DeprecationWarning, stacklevel=2)
+        return globals()[_RENAMED[name]]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 # -- internals ------------------------------------------------------------------------------------------------

@@ -41,8 +41,9 @@ import pandas as pd
 from intersection_gym.actions import discretise_acceleration
 from intersection_gym.config import IntersectionConfig
 from intersection_gym.data.dataset import Episode
+from intersection_gym.gaps import nearest_gap
 from intersection_gym.geometry import IntersectionGeometry
-from intersection_gym.observation import ObservationBuilder, nearest_gap
+from intersection_gym.observation import ObservationBuilder
 from intersection_gym.reward import reward_terms
 from intersection_gym.snapshot import EgoState, Vehicles, WorldSnapshot
 

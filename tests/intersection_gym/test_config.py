@@ -1,4 +1,5 @@
 import re
+import warnings
 
 import numpy as np
 import pytest
@@ -79,6 +80,25 @@ def test_invalid_values_name_key_value_and_allowed(overrides, message):
     with pytest.raises(ConfigError) as error:
         IntersectionConfig.from_dict(overrides)
     assert message in str(error.value)
+
+
+def test_ego_control_sumo_is_a_deprecated_name_of_simulator():
+    with pytest.warns(DeprecationWarning, match=r"ego.control = 'sumo' is deprecated; use ego.control = 'simulator'"
+                      ) as caught:
+        old = IntersectionConfig.from_dict({"ego": {"control": "sumo"}})
+    assert [w.filename for w in caught] == [__file__]  # points at the caller, so Python's default filters show it
+    assert old == IntersectionConfig.from_dict({"ego": {"control": "simulator"}})
+    assert old.ego.control == "simulator" and old.to_dict()["ego"]["control"] == "simulator"  # stored as the new name
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the new name, and a config derived from an old one, warn no more
+        old.updated({"ego_route": "left"})
+        IntersectionConfig.from_dict(old.to_dict())
+
+
+def test_a_bad_ego_control_names_the_value_and_the_allowed_ones():
+    with pytest.raises(ConfigError) as error:
+        IntersectionConfig.from_dict({"ego": {"control": "simulater"}})
+    assert str(error.value) == "ego.control = 'simulater' is not allowed; expected one of ['agent', 'simulator']"
 
 
 @pytest.mark.parametrize("overrides", [[], 0, "", False, ()])

@@ -35,7 +35,7 @@ def make_episodes(n: int, groups: int | None = None, seed: int = 0) -> list[Epis
 
 def write(path, episodes, **kwargs):
     kwargs.setdefault("metadata", {"expert": {"name": "test"}, "seeds": {"first": 0}})
-    kwargs.setdefault("env_config", {"ego": {"control": "sumo"}})
+    kwargs.setdefault("env_config", {"ego": {"control": "simulator"}})
     return ds.write_dataset(path, episodes, source="sumo-expert", observation_space=OBS_SPACE,
                             action_space=ACT_SPACE, **kwargs)
 
@@ -54,7 +54,7 @@ def test_round_trip_keeps_every_array_and_the_metadata(tmp_path):
         np.testing.assert_array_equal(back.infos["position"], original.infos["position"])
     meta = ds.read_metadata(path)
     assert meta["source"] == "sumo-expert" and meta["format_version"] == ds.FORMAT_VERSION
-    assert meta["env_config"] == {"ego": {"control": "sumo"}} and meta["expert"] == {"name": "test"}
+    assert meta["env_config"] == {"ego": {"control": "simulator"}} and meta["expert"] == {"name": "test"}
     assert meta["packages"]["minari"] and meta["created"].endswith("+00:00")
     assert meta["total_episodes"] == 10 and meta["total_steps"] == sum(len(e) for e in episodes)
     per_episode = ds.episode_metadata(path)
@@ -190,7 +190,7 @@ def test_a_bad_episode_index_is_named_not_blamed_on_the_file(tmp_path, indices):
 
 
 # -- Minari-complete: env_spec with the episode limit, the id from the folder's name --------------------------------
-ENV_CONFIG = {"observation": {"vehicles": 4}, "scenario": {"time_limit": 7.0}, "ego": {"control": "sumo"}}
+ENV_CONFIG = {"observation": {"vehicles": 4}, "scenario": {"time_limit": 7.0}, "ego": {"control": "simulator"}}
 
 
 def test_recover_environment_builds_the_agent_env_with_the_episode_limit(tmp_path, monkeypatch):

@@ -1,4 +1,4 @@
-"""SUMO's driver as the demonstrator: collection, labels, seeds, metadata, the CLI."""
+"""The simulator's driver (SUMO's) as the demonstrator: collection, labels, seeds, metadata, the CLI."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from intersection_gym.actions import KEEP, discretise_acceleration
 from intersection_gym.config import ConfigError, IntersectionConfig
 from intersection_gym.data import collect as collect_cli
 from intersection_gym.data.dataset import Episode, episode_metadata, load_episodes, load_split, read_metadata
-from intersection_gym.data.expert import TEST_SEED_START, SumoExpert, collect, label_fit
+from intersection_gym.data.expert import TEST_SEED_START, SimulatorDriverDemonstrator, collect, label_fit
 from intersection_gym.observation import FEATURES
 
 
@@ -49,7 +49,7 @@ def test_metadata_says_how_the_data_was_made(demos):
     out, report = demos
     meta = read_metadata(out)
     assert meta["source"] == "sumo-expert"
-    assert meta["env_config"]["ego"]["control"] == "sumo" and meta["env_config"]["scenario"]["ego_route"] == "left"
+    assert meta["env_config"]["ego"]["control"] == "simulator" and meta["env_config"]["scenario"]["ego_route"] == "left"
     assert meta["expert"]["name"] == "sumo-driver" and meta["expert"]["privileged"]
     assert meta["seeds"]["first"] == 10 and meta["seeds"]["test_start"] == TEST_SEED_START
     assert meta["split"]["unit"] == "seed"
@@ -76,14 +76,20 @@ def test_test_seeds_are_refused(tmp_path):
 
 
 def test_expert_config_rules():
-    with pytest.raises(ConfigError, match="ego.control='sumo'"):
-        SumoExpert(ego={"control": "agent"})
+    with pytest.raises(ConfigError, match="ego.control='simulator'"):
+        SimulatorDriverDemonstrator(ego={"control": "agent"})
     with pytest.raises(ConfigError, match="history_length"):
-        SumoExpert(history_length=4)
-    expert = SumoExpert(traffic={"vehicles_per_hour": 300})
-    assert expert.config.ego.control == "sumo" and expert.config.traffic.vehicles_per_hour["north"] == 300
+        SimulatorDriverDemonstrator(history_length=4)
+    expert = SimulatorDriverDemonstrator(traffic={"vehicles_per_hour": 300})
+    assert expert.config.ego.control == "simulator" and expert.config.traffic.vehicles_per_hour["north"] == 300
     action, state = expert.predict(np.zeros((8, 12), dtype=np.float32))
     assert int(action) == KEEP and state is None
+
+
+def test_the_old_name_sumo_expert_still_imports_with_a_deprecation_warning():
+    with pytest.warns(DeprecationWarning, match="SumoExpert is deprecated; use SimulatorDriverDemonstrator"):
+        from intersection_gym.data.expert import SumoExpert
+    assert SumoExpert is SimulatorDriverDemonstrator
 
 
 def test_label_fit_measures_distance_to_the_commands():
@@ -122,7 +128,7 @@ def test_expert_brakes_within_the_limits_it_is_given():
     assert 'decel="3.0" emergencyDecel="3.0"' in routes_xml(IntersectionConfig().updated(limited))
     hardest = {}
     for name, config in (("default", None), ("limited", limited)):
-        expert = SumoExpert(config)
+        expert = SimulatorDriverDemonstrator(config)
         env = expert.make_env()
         try:
             hardest[name] = max(expert.demonstrate(env, seed)[1]["max_deceleration"] for seed in range(4))

@@ -1,8 +1,12 @@
 """Same seed, same episode: across reruns and across env instances."""
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
+import pytest
 
+from intersection_gym.actions import KEEP
 from tests.conftest import assert_same_episode, run_scripted
 
 
@@ -36,3 +40,29 @@ def test_in_process_and_worker_process_give_the_same_episode():
     finally:
         env.close()
         worker.close()
+
+
+@pytest.mark.parametrize("backend", ["sumo", "highway"])
+def test_the_deprecated_ego_control_sumo_gives_the_same_episode_as_simulator(backend):
+    """``ego.control="sumo"``, the old name of ``"simulator"``, drives the same episode (seeded, a few decisions)."""
+    runs = []
+    for control in ("simulator", "sumo"):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            env = gym.make("UnsignalisedIntersection-v0", backend=backend, ego={"control": control})
+        deprecations = [w for w in caught if issubclass(w.category, DeprecationWarning)]
+        assert len(deprecations) == (control == "sumo")
+        assert all("use ego.control = 'simulator'" in str(w.message) and w.filename == __file__ for w in deprecations)
+        try:
+            assert env.unwrapped.config.ego.control == "simulator"
+            observation, info = env.reset(seed=11)
+            steps = [(observation, 0.0, False, False, info)]
+            for _ in range(8):
+                steps.append(env.step(KEEP))
+                if steps[-1][2] or steps[-1][3]:
+                    break
+        finally:
+            env.close()
+        runs.append(steps)
+    assert all("expert_action" in step[4] for step in runs[0][1:])  # the simulator's driver drove
+    assert_same_episode(*runs)

@@ -165,7 +165,7 @@ def test_the_egos_speed_factor_is_exactly_one_in_every_episode():
     """SUMO draws each vehicle's factor around ``speedFactor`` with its default deviation (0.1) unless ``speedDev``
     is given: the ego's type fixes it, so SUMO's driver as the ego (the expert) wants the same free speed in every
     episode."""
-    config = IntersectionConfig.from_dict({"ego": {"control": "sumo"}})
+    config = IntersectionConfig.from_dict({"ego": {"control": "simulator"}})
     assert 'speedFactor="1" speedDev="0"' in routes_xml(config)
     backend = SumoBackend(config)
     try:

@@ -15,7 +15,7 @@ VARIANTS = {
     "history": {"history_length": 4},
     "hard_brake": {"action_set": "with_hard_brake"},
     "ssm": {"ssm": True},
-    "sumo_driver": {"ego": {"control": "sumo"}},
+    "simulator_driver": {"ego": {"control": "simulator"}},
     "populated_start": {"traffic": {"initial_road": "populated", "warmup": 5.0}},
     "occluded": {"config": "occluded"},
     "occluded_by_vehicles": {"config": "occluded", "observation": {"occlusion_by_vehicles": True}},

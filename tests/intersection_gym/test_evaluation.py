@@ -12,7 +12,7 @@ from intersection_gym.evaluation import (
     TEST_SEEDS,
     TRAIN_SEEDS,
     TUNING_SEEDS,
-    SumoDriver,
+    SimulatorDriverPolicy,
     difference_interval,
     evaluate_decision_maker,
     markdown_table,
@@ -105,11 +105,21 @@ def test_episode_loop_records_trajectories_and_is_reproducible():
     assert policy.starts.count(True) == 2  # episode_start marks each episode's first decision
 
 
-def test_expert_is_sumo_driving_the_ego():
+def test_expert_is_the_simulator_driving_the_ego():
     config = method_config("expert", {"ego_route": "straight"})
-    assert config.ego.control == "sumo"
-    records = evaluate_decision_maker(SumoDriver(config), config, [3], progress=False)
+    assert config.ego.control == "simulator"
+    records = evaluate_decision_maker(SimulatorDriverPolicy(config), config, [3], progress=False)
     assert records[0]["outcome"] == "success" and set(records[0]["actions"]) == {KEEP}
+
+
+def test_the_old_name_sumo_driver_still_imports_with_a_deprecation_warning():
+    import intersection_gym.evaluation as evaluation
+
+    with pytest.warns(DeprecationWarning, match="SumoDriver is deprecated; use SimulatorDriverPolicy"):
+        from intersection_gym.evaluation import SumoDriver
+    assert SumoDriver is SimulatorDriverPolicy
+    with pytest.raises(AttributeError, match="has no attribute 'SumoDriverr'"):
+        evaluation.SumoDriverr  # noqa: B018
 
 
 def test_a_commanded_minus_4_counts_as_a_sudden_brake_despite_rounding():

@@ -45,7 +45,7 @@ def restore_highway_classes():
 
 # -- the Gymnasium / SB3 contract ---------------------------------------------------------------------------------
 @pytest.mark.parametrize("overrides", [{}, {"ego_route": "left"}, {"ego_route": "straight"}, {"ego_route": "right"},
-                                       {"history_length": 4}, {"ego": {"control": "sumo"}}],
+                                       {"history_length": 4}, {"ego": {"control": "simulator"}}],
                          ids=["default", "left", "straight", "right", "history", "idm_driver"])
 def test_checkers_pass(overrides):
     render_mode = "rgb_array" if not overrides else None
@@ -197,10 +197,10 @@ def test_naive_policies_fail_as_expected_with_traffic(backend):
 
 
 def test_highway_envs_own_driver_as_the_ego_arrives_in_nearly_all_seeds():
-    """ego.control="sumo" on this backend: highway-env's IDM with its yielding rules drives the ego. Unlike SUMO's
+    """ego.control="simulator" on this backend: highway-env's IDM with its yielding rules drives the ego. Unlike SUMO's
     driver it is not collision-free (39 of seeds 100-139 arrive; in seed 108 a follower that does not see the ego
     across a lane boundary runs into it), so the bound is looser than the SUMO backend's."""
-    env = gym.make(ENV_ID, backend="highway", ego={"control": "sumo"})
+    env = gym.make(ENV_ID, backend="highway", ego={"control": "simulator"})
     try:
         rates = outcome_rates(env, KEEP, range(104, 110))  # includes seed 108
     finally:
@@ -248,7 +248,7 @@ def _stock_rollout(env_id: str) -> list[np.ndarray]:
 def test_stock_highway_env_behaves_the_same_after_our_env_ran():
     before_rollouts = {env_id: _stock_rollout(env_id) for env_id in ("intersection-v0", "highway-v0")}
     before = _class_state()
-    env = gym.make(ENV_ID, backend="highway", traffic={"vehicles_per_hour": 600}, ego={"control": "sumo"})
+    env = gym.make(ENV_ID, backend="highway", traffic={"vehicles_per_hour": 600}, ego={"control": "simulator"})
     try:
         run_episode(env, KEEP, seed=0)
         env.reset(seed=1, options={"ego_route": "left"})

@@ -24,7 +24,7 @@ def test_every_method_is_made_from_its_entry_point(name):
     decision_maker = evaluation.make_decision_maker(name, config)
     assert isinstance(decision_maker, methods.method(name).load())
     assert hasattr(decision_maker, "predict")
-    assert (config.ego.control == "sumo") == (name == methods.EXPERT)  # the expert is SUMO's driver
+    assert (config.ego.control == "simulator") == (name == methods.EXPERT)  # the expert is SUMO's driver
 
 
 def test_an_unknown_method_is_refused_naming_the_known_ones():

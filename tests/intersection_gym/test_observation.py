@@ -1,4 +1,4 @@
-"""The observation builder and gap measure on hand-built snapshots (no simulator)."""
+"""The observation builder on hand-built snapshots (no simulator)."""
 
 import math
 
@@ -7,7 +7,7 @@ import pytest
 
 from intersection_gym.config import IntersectionConfig
 from intersection_gym.geometry import IntersectionGeometry
-from intersection_gym.observation import FEATURES, ObservationBuilder, nearest_gap, rectangle_clearance
+from intersection_gym.observation import FEATURES, ObservationBuilder
 from intersection_gym.snapshot import EgoState, Vehicles, WorldSnapshot
 
 GEOMETRY = IntersectionGeometry(arm_length=100.0, lane_width=3.2, junction_half_size=7.2)
@@ -66,23 +66,3 @@ def test_rows_are_capped_at_n_minus_one_vehicles(builder):
 def test_values_are_clipped_into_the_box(builder):
     obs = builder.build(snapshot([(1.6, -45.0, NORTH, 500.0)]))
     assert builder.space.contains(obs)
-
-
-@pytest.mark.parametrize(("other", "expected"), [
-    ((10.0, 0.0, math.pi, 5.0, 2.0), 5.0),  # behind-to-front
-    ((0.0, 3.2, math.pi, 5.0, 2.0), 1.2),  # side by side
-    ((2.0, 0.5, 0.3, 5.0, 2.0), 0.0),  # overlapping at an angle
-    ((0.0, 10.0, NORTH, 5.0, 2.0), 6.5),  # perpendicular, ahead to the left
-    ((0.0, 0.0, NORTH, 5.0, 2.0), 0.0),  # crossing like a plus sign: no corner inside the other
-    ((6.0, 3.0, 0.0, 5.0, 2.0), math.hypot(1.0, 1.0)),  # corner to corner
-])
-def test_rectangle_clearance(other, expected):
-    ego = (0.0, 0.0, 0.0, 5.0, 2.0)
-    assert rectangle_clearance(ego, other) == pytest.approx(expected)
-    assert rectangle_clearance(other, ego) == pytest.approx(expected)
-
-
-def test_nearest_gap_uses_rectangles_not_centres():
-    # An oncoming car in the other lane, level with the ego: 3.2 m between centres, 1.4 m of clearance.
-    assert nearest_gap(snapshot([(-1.6, -50.0, -NORTH, 10.0)])) == pytest.approx(1.4)
-    assert nearest_gap(snapshot([])) == math.inf

@@ -30,7 +30,7 @@ def test_always_decelerate_times_out(env):
 
 
 def test_sumo_driver_arrives_safely_in_nearly_all_seeds():
-    env = gym.make("UnsignalisedIntersection-v0", ego={"control": "sumo"})
+    env = gym.make("UnsignalisedIntersection-v0", ego={"control": "simulator"})
     try:
         rates = outcome_rates(env, KEEP, SEEDS)
     finally:
