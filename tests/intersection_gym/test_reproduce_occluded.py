@@ -4,13 +4,15 @@ with a history, the context-length ablation on the same data, and model selectio
 import json
 
 import pytest
+import torch
 
 from intersection_gym.reproduce import load_preset
 from intersection_gym.reproduce.__main__ import main
 from intersection_gym.reproduce.pipeline import _write_selection, job_path
 from intersection_gym.scenario_seeds import SELECTION_SEEDS, VALIDATION_SEEDS
 from intersection_gym.training_callbacks import load_dqn
-from sb3_gpt import NStepHistoryReplayBuffer, read_checkpoint_config
+from sb3_gpt import NStepHistoryReplayBuffer, load_checkpoint, read_checkpoint_config
+from sb3_gpt.prior_q import PriorQNetwork
 
 
 @pytest.fixture(scope="module")
@@ -37,6 +39,10 @@ def test_the_occluded_quick_preset_runs_the_occluded_experiments_stages(occluded
     model = load_dqn(occluded_run / "runs" / "drl_gpt_seed0" / "model.zip", device="cpu")
     assert model.replay_buffer_class is NStepHistoryReplayBuffer  # (K, N, F) observations stored one step each
     assert model.replay_buffer_kwargs == {"n_steps": 3, "gamma": 0.99}  # the preset's n_steps, as SB3 would
+    # fine-tuned regularised toward the clone, which the saved model carries, frozen and equal to the checkpoint's
+    assert isinstance(model.q_net, PriorQNetwork) and model.policy.prior_temperature == 0.3
+    gpt, _ = load_checkpoint(occluded_run / "gpt")
+    assert torch.equal(model.q_net.prior_head.weight, gpt.action_head.weight)
     for run in ("drl_gpt_seed0", "drl_gpt_k1_seed0", "mlp_seed0"):
         folder = occluded_run / "runs" / run
         selection = json.loads((folder / "selection.json").read_text())
@@ -52,6 +58,7 @@ def test_the_occluded_quick_preset_runs_the_occluded_experiments_stages(occluded
     for heading in ("## DRL-GPT against each method (TES)", "## Model selection", "## Table 3 analogue: ablation"):
         assert heading in text
     assert "hidden 1 s before" in text and "deciding from the full view of the world" in text
+    assert "regularised toward the clone" in text and "DQfD (" not in text
     assert "A toy-sized run" in text and "Scenario: `occluded`" in text
 
 
