@@ -29,9 +29,9 @@ from stable_baselines3.common.buffers import ReplayBuffer
 
 import intersection_gym  # noqa: F401
 import sb3_gpt  # noqa: F401 - registers "GPTQPolicy"
-from sb3_gpt import HistoryReplayBuffer
+from sb3_gpt import DQfD, HistoryReplayBuffer
 
-CASES = {  # key: (name, policy, gpt_config overrides, history K, replay buffer class)
+CASES = {  # key: (name, policy, gpt_config overrides, history K, replay buffer class[, algorithm, policy kwargs])
     "mlp": ("MlpPolicy", "MlpPolicy", None, 1, None),
     "d64k1": ("GPTQPolicy d64 K1", "GPTQPolicy", {"d_model": 64}, 1, None),
     "d32k1": ("GPTQPolicy d32 K1", "GPTQPolicy", {"d_model": 32}, 1, None),
@@ -39,6 +39,14 @@ CASES = {  # key: (name, policy, gpt_config overrides, history K, replay buffer 
     "d64k8": ("GPTQPolicy d64 K8", "GPTQPolicy", {"d_model": 64}, 8, HistoryReplayBuffer),
     "d64k8sb3": ("GPTQPolicy d64 K8, SB3 ReplayBuffer", "GPTQPolicy", {"d_model": 64}, 8, None),
     "d64k16": ("GPTQPolicy d64 K16", "GPTQPolicy", {"d_model": 64}, 16, HistoryReplayBuffer),
+    # the fine-tuning loops: DQfD's (Double DQN target; no demonstrations, so no margin loss), and regularised
+    # toward a frozen prior (sb3_gpt.prior_q) with a trainable backbone (a second, frozen one) or a frozen one
+    "d64k8dqfd": ("GPTQPolicy d64 K8, DQfD loop", "GPTQPolicy", {"d_model": 64}, 8, HistoryReplayBuffer, DQfD, {}),
+    "d64k8prior": ("GPTQPolicy d64 K8, regularised toward a prior", "GPTQPolicy", {"d_model": 64}, 8,
+                   HistoryReplayBuffer, DQfD, {"prior_temperature": 0.3, "backbone_lr_scale": 0.1}),
+    "d64k8priorfrozen": ("GPTQPolicy d64 K8, regularised toward a prior, frozen backbone", "GPTQPolicy",
+                         {"d_model": 64}, 8, HistoryReplayBuffer, DQfD,
+                         {"prior_temperature": 0.3, "freeze_backbone": True}),
 }
 DEFAULT_CASES = "mlp,d64k1,d32k1,d64k4,d64k8,d64k16"
 
@@ -65,19 +73,20 @@ def measure(key: str, variant: str | type, steps: int) -> tuple[float, float, fl
 
     :param variant: ``"eager"``, ``"compiled"``, or the baseline's ``GPTQPolicy`` class
     """
-    _, policy, gpt_config, history, buffer_class = CASES[key]
+    _, policy, gpt_config, history, buffer_class, *fine_tuning = CASES[key]
+    algorithm, extra_kwargs = fine_tuning or (DQN, {})
     compiled = variant == "compiled"
     if not isinstance(variant, str):
         policy, buffer_class = variant, None
     env = gym.make("UnsignalisedIntersection-v0", history_length=history)
     n, f = env.observation_space.shape[-2:]
     policy_kwargs = None if gpt_config is None else {"gpt_config": {
-        "n_entities": n, "n_features": f, "n_actions": 3, "context_length": history, **gpt_config}}
+        "n_entities": n, "n_features": f, "n_actions": 3, "context_length": history, **gpt_config}, **extra_kwargs}
     if compiled:
         policy_kwargs["torch_compile"] = True
         torch._dynamo.reset()  # each case compiles afresh, as in a process of its own (the disk cache stays)
     started = time.perf_counter()
-    model = DQN(policy, env, learning_starts=500, train_freq=4, batch_size=32, buffer_size=10_000, seed=0,
+    model = algorithm(policy, env, learning_starts=500, train_freq=4, batch_size=32, buffer_size=10_000, seed=0,
                 policy_kwargs=policy_kwargs, replay_buffer_class=buffer_class)
     model.learn(600)  # warm up: fill past learning_starts, first gradient steps (and compilation)
     warm_up = time.perf_counter() - started

@@ -28,7 +28,9 @@ from intersection_gym.scenario_seeds import TEST_SEEDS
 
 COMMIT = "0123abc"
 TES = [TEST_SEEDS.start + k for k in range(3)]
-EXPORTS = {"mlp_seed0": "mlp-test", "drl_gpt_seed0": "drl_gpt-test", "bc": "bc-test"}
+# drl_gpt_seed1: fine-tuned regularised toward its clone (sb3_gpt.prior_q), whose frozen prior the agent carries
+EXPORTS = {"mlp_seed0": "mlp-test", "drl_gpt_seed0": "drl_gpt-test", "drl_gpt_seed1": "drl_gpt-prior-test",
+           "bc": "bc-test"}
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -69,7 +71,8 @@ def run_folder(tmp_path_factory) -> Path:
 
     run = tmp_path_factory.mktemp("run")
     # short episodes (20 s, not 60 s): fast, and an env the default scenario alone does not rebuild
-    preset = load_preset("quick", ["pretrain.context_length=2", "pretrain.d_model=16", "env.scenario.time_limit=20.0"])
+    preset = load_preset("quick", ["pretrain.context_length=2", "pretrain.d_model=16", "env.scenario.time_limit=20.0",
+                                   "run.seeds=[0, 1]"])
     (run / "preset.json").write_text(json.dumps(preset.to_dict()))
     gpt_config, _, act_space = _gpt_config(preset, 2, vehicle_attention=True)
     config2 = preset.env_config(observation={"history_length": 2})
@@ -81,16 +84,18 @@ def run_folder(tmp_path_factory) -> Path:
                                   "dagger_rounds": 1})
         gpt_dqn = DQN("GPTQPolicy", env2, seed=0, buffer_size=500, device="cpu",
                       policy_kwargs=gpt_policy_kwargs(run / "gpt", q_init_scale=0.5))
+        prior_dqn = DQN("GPTQPolicy", env2, seed=0, buffer_size=500, device="cpu",
+                        policy_kwargs=gpt_policy_kwargs(run / "gpt", prior_temperature=0.3, backbone_lr_scale=0.1))
         mlp = DQN("MlpPolicy", env1, seed=0, buffer_size=500, device="cpu")
     finally:
         env2.close()
         env1.close()
     generator = torch.Generator().manual_seed(0)
     with torch.no_grad():  # the online networks move away from their targets (and DRL-GPT from its clone)
-        for model in (gpt_dqn, mlp):
+        for model in (gpt_dqn, prior_dqn, mlp):
             for parameter in model.policy.q_net.parameters():
                 parameter.add_(0.3 * torch.randn(parameter.shape, generator=generator))
-    for method, model in (("drl_gpt_seed0", gpt_dqn), ("mlp_seed0", mlp)):
+    for method, model in (("drl_gpt_seed0", gpt_dqn), ("drl_gpt_seed1", prior_dqn), ("mlp_seed0", mlp)):
         folder = run / "runs" / method
         folder.mkdir(parents=True)
         model.save(folder / "model.zip")
@@ -101,16 +106,18 @@ def run_folder(tmp_path_factory) -> Path:
     selected = {**results, "variant": "drl_gpt", "selection_candidates": [400, 800],
                 "evaluated_model": {"which": "selected", "step": 800, "validation_success": 0.6,
                                     "selection_episodes": 5}}
-    (run / "runs" / "drl_gpt_seed0" / "result.json").write_text(json.dumps(selected))
-    (run / "runs" / "drl_gpt_seed0" / "selection.json").write_text(json.dumps({
-        "seeds": [2_050_000, 2_050_004], "chosen_step": 800, "runner_up_step": 400,
-        "candidates": [{"step": 400, "episodes": 5, "successes": 2, "collisions": 0, "success_ci95": [0.1, 0.8]},
-                       {"step": 800, "episodes": 5, "successes": 3, "collisions": 0, "success_ci95": [0.2, 0.9]}]}))
+    for seed in (0, 1):
+        (run / "runs" / f"drl_gpt_seed{seed}" / "result.json").write_text(json.dumps({**selected, "seed": seed}))
+        (run / "runs" / f"drl_gpt_seed{seed}" / "selection.json").write_text(json.dumps({
+            "seeds": [2_050_000, 2_050_004], "chosen_step": 800, "runner_up_step": 400,
+            "candidates": [{"step": 400, "episodes": 5, "successes": 2, "collisions": 0, "success_ci95": [0.1, 0.8]},
+                           {"step": 800, "episodes": 5, "successes": 3, "collisions": 0,
+                            "success_ci95": [0.2, 0.9]}]}))
 
     table = {}
     clone = ClonedPolicy(load_checkpoint(run / "gpt")[0])
     for method, policy, config in (("mlp_seed0", mlp, config1), ("drl_gpt_seed0", gpt_dqn, config2),
-                                   ("bc", clone, config2)):
+                                   ("drl_gpt_seed1", prior_dqn, config2), ("bc", clone, config2)):
         records = evaluate_decision_maker(policy, config, TES, progress=False)
         _save_job(run, method, config.to_dict(), records)
         table[method.removesuffix("_seed0")] = over_seeds([run_metrics(records)])
@@ -137,6 +144,7 @@ def test_export_then_load_gives_the_original_greedy_actions(run_folder, exported
 
     from intersection_gym.training_callbacks import load_dqn
     from sb3_gpt import ClonedPolicy, GPTQPolicy, load_checkpoint
+    from sb3_gpt.prior_q import PriorQNetwork
 
     assert agents.names(exported) == sorted(EXPORTS.values())
     for method, name in EXPORTS.items():
@@ -146,7 +154,8 @@ def test_export_then_load_gives_the_original_greedy_actions(run_folder, exported
             original = ClonedPolicy(load_checkpoint(run_folder / "gpt")[0], agent.observation_space)
         else:
             assert isinstance(agent, DQN)
-            assert isinstance(agent.policy, GPTQPolicy) == (method == "drl_gpt_seed0")
+            assert isinstance(agent.policy, GPTQPolicy) == method.startswith("drl_gpt")
+            assert isinstance(agent.q_net, PriorQNetwork) == (method == "drl_gpt_seed1")
             original = load_dqn(run_folder / "runs" / method / "model.zip", device="cpu")
         observations = _observations(agent.observation_space.shape)
         actions, _ = agent.predict(observations, deterministic=True)
@@ -252,10 +261,10 @@ def test_the_registry_lists_only_complete_agents(exported, tmp_path):
     (root / "mlp-test" / registry.ONNX).unlink()
     shutil.copytree(root / "bc-test", root / ".bc-test.partial-1234")  # a staging folder is never an agent
     (root / "notes").mkdir()
-    assert agents.names(root) == ["bc-test", "drl_gpt-test"]
+    assert agents.names(root) == ["bc-test", "drl_gpt-prior-test", "drl_gpt-test"]
     with pytest.raises(AgentError, match=r"mlp-test is incomplete: missing model.onnx"):
         agents.load("mlp-test", registry=root)
-    with pytest.raises(AgentError, match=r"no agent 'notes' in .*: bc-test, drl_gpt-test"):
+    with pytest.raises(AgentError, match=r"no agent 'notes' in .*: bc-test, drl_gpt-prior-test, drl_gpt-test"):
         agents.load("notes", registry=root)
     weights = root / "drl_gpt-test" / registry.DQN_WEIGHTS
     data = bytearray(weights.read_bytes())
