@@ -23,7 +23,6 @@ import json
 import math
 import statistics
 import time
-import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -39,6 +38,7 @@ from intersection_gym.atomic_files import json_safe, write_text
 from intersection_gym.config import IntersectionConfig
 from intersection_gym.methods import DEFAULT_NAMES, NAMES
 from intersection_gym.methods import method as registered_method
+from intersection_gym.renamed import renamed_attributes
 from intersection_gym.rollout import rollout
 from intersection_gym.scenario_seeds import TEST_SEEDS, TRAIN_SEEDS, TUNING_SEEDS  # noqa: F401  (re-exported)
 
@@ -66,15 +66,8 @@ class SimulatorDriverPolicy:
         return (np.int64(KEEP) if single else np.full(len(obs), KEEP, dtype=np.int64)), state
 
 
-_RENAMED = {"SumoDriver": "SimulatorDriverPolicy"}  # old name -> new name, importable until the old one goes
-
-
-def __getattr__(name: str) -> Any:
-    if name in _RENAMED:
-        warnings.warn(f"intersection_gym.evaluation.{name} is deprecated; use {_RENAMED[name]} (the same class)",
-                      DeprecationWarning, stacklevel=2)
-        return globals()[_RENAMED[name]]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# the old name, importable until it goes
+__getattr__ = renamed_attributes(__name__, {"SumoDriver": "SimulatorDriverPolicy"}, globals())
 
 
 METHODS = NAMES  # every name make_decision_maker takes (intersection_gym.methods.REGISTRY)

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -39,6 +38,7 @@ from intersection_gym.backends.base import BackendError
 from intersection_gym.config import ConfigError, IntersectionConfig
 from intersection_gym.data.dataset import INFO_KEYS, Episode, resolve_dataset_id, write_dataset
 from intersection_gym.observation import observation_space
+from intersection_gym.renamed import renamed_attributes
 from intersection_gym.rollout import Step, rollout
 from intersection_gym.scenario_seeds import TEST_SEEDS, TRAIN_SEEDS
 
@@ -362,15 +362,8 @@ def replay(episodes: Sequence[Any], config: IntersectionConfig) -> dict[str, Any
             "same_trajectory": close / count if count else math.nan}
 
 
-_RENAMED = {"SumoExpert": "SimulatorDriverDemonstrator"}  # old name -> new name, importable until the old one goes
-
-
-def __getattr__(name: str) -> Any:
-    if name in _RENAMED:
-        warnings.warn(f"intersection_gym.data.expert.{name} is deprecated; use {_RENAMED[name]} (the same class)",
-                      DeprecationWarning, stacklevel=2)
-        return globals()[_RENAMED[name]]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# the old name, importable until it goes
+__getattr__ = renamed_attributes(__name__, {"SumoExpert": "SimulatorDriverDemonstrator"}, globals())
 
 
 # -- internals ------------------------------------------------------------------------------------------------
