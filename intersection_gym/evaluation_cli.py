@@ -11,7 +11,8 @@ files (``episodes.csv``, ``summary.csv`` and ``results.json`` in ``--out``, each
 offline-RL policy folder (:mod:`intersection_gym.offline_rl`; needs d3rlpy).
 ``--scenario``: the scenario every method is evaluated on. Without it: with agents (names or folders), the env
 they were trained on, exactly as their folders record it (so their cards' TES numbers are reproduced on the same
-seeds); else ``default``. A trained agent's env takes its observation and action settings whatever the scenario,
+seeds); else ``default``, with a note on stderr naming the models (a DQN ``.zip`` or a checkpoint directory) that
+record no scenario: pass ``--scenario`` for a policy trained elsewhere. A trained agent's env takes its observation and action settings whatever the scenario,
 which makes transfer studies one command.) ``python -m intersection_gym.evaluation_cli`` is the same command.
 The episodes run through :func:`intersection_gym.parallel_evaluation.evaluate_jobs` (``--workers``), the metrics
 are :mod:`intersection_gym.evaluation`'s.
@@ -105,6 +106,10 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         if trained_on:
             trained_env = next(iter(trained_on.values()))
             scenario = trained_env["scenario"]
+        unrecorded = [model for model, _, _, trained in resolved if trained is None]
+        if unrecorded:  # a DQN .zip, a checkpoint or an offline policy: the command does not know their scenario
+            print(f"note: {', '.join(unrecorded)} record{'s' if len(unrecorded) == 1 else ''} no scenario; "
+                  f"evaluating on {scenario or 'default'!r} (pass --scenario to choose)", file=sys.stderr)
     try:
         if trained_env is not None:
             base = IntersectionConfig.from_dict(trained_env["base"]).updated(overrides)

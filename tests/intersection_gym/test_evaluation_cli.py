@@ -51,7 +51,11 @@ def test_cli_evaluates_trained_agents_beside_the_baselines(tmp_path, capsys):
     seeds = ["--episodes", "2", "--first-seed", str(TUNING_SEEDS.start)]
     assert main(["--methods", "--model", str(tmp_path / "gpt"), "--model", str(tmp_path / "agents" / "model.zip"),
                  *seeds, "--out", str(tmp_path / "out"), "--no-progress"]) == 0
-    assert "| gpt | 2 |" in capsys.readouterr().out
+    captured = capsys.readouterr()
+    assert "| gpt | 2 |" in captured.out
+    # neither records the scenario it was trained on: the command says so, and which it used
+    assert (f"note: {tmp_path / 'gpt'}, {tmp_path / 'agents' / 'model.zip'} record no scenario; evaluating on "
+            "'default' (pass --scenario to choose)") in captured.err
     payload = json.loads((tmp_path / "out" / "results.json").read_text())
     assert list(payload["episodes"]) == ["gpt", "agents/model"]
     config = method_config("rbs", {"history_length": 2})
