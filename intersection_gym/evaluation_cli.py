@@ -12,8 +12,9 @@ offline-RL policy folder (:mod:`intersection_gym.offline_rl`; needs d3rlpy).
 ``--scenario``: the scenario every method is evaluated on. Without it: with agents (names or folders), the env
 they were trained on, exactly as their folders record it (so their cards' TES numbers are reproduced on the same
 seeds); else ``default``, with a note on stderr naming the models (a DQN ``.zip`` or a checkpoint directory) that
-record no scenario: pass ``--scenario`` for a policy trained elsewhere. A trained agent's env takes its observation and action settings whatever the scenario,
-which makes transfer studies one command.) ``python -m intersection_gym.evaluation_cli`` is the same command.
+record no scenario: pass ``--scenario`` for a policy trained elsewhere. A trained agent's env takes its observation
+and action settings whatever the scenario, which makes transfer studies one command.)
+``python -m intersection_gym.evaluation_cli`` is the same command.
 The episodes run through :func:`intersection_gym.parallel_evaluation.evaluate_jobs` (``--workers``), the metrics
 are :mod:`intersection_gym.evaluation`'s.
 """
