@@ -13,7 +13,8 @@ counts of seeds where only one of the two succeeded. A multi-seed method (``drl_
 seed: name each one.
 
 ``--files`` compares saved evaluation jobs (a run's ``eval/<split>/<method>.json`` or ``select/<run>/step<k>.json``)
-or ``intersection-gym evaluate --out`` folders' ``episodes.csv``, the first against each other one.
+or ``intersection-gym evaluate --out`` folders' ``episodes.csv`` (``FOLDER#METHOD`` for one of several methods in
+it), the first against each other one.
 """
 
 from __future__ import annotations
@@ -27,16 +28,35 @@ from pathlib import Path
 import numpy as np
 
 
-def load_records(path: Path) -> dict[int, dict]:
+def load_records(source: str | Path) -> dict[int, dict]:
     """``{seed: record}`` of a saved evaluation job (``.json``), or of an ``episodes.csv`` (a file, or the folder
-    ``intersection-gym evaluate --out`` wrote)."""
+    ``intersection-gym evaluate --out`` wrote); ``PATH#METHOD`` picks one method of an ``episodes.csv`` that holds
+    several (as its ``method`` column names them).
+
+    :raises SystemExit: a missing file, a file of another kind, or a several-method CSV without ``#METHOD``
+    """
+    text = str(source)
+    path, _, method = text.partition("#")
+    path = Path(path)
     if path.is_dir():
         path = path / "episodes.csv"
+    if not path.is_file():
+        raise SystemExit(f"{path}: no such file; expected an evaluation job's .json or an episodes.csv")
     if path.suffix == ".csv":
         with path.open(newline="") as handle:
-            return {int(row["seed"]): {**row, "episode_return": float(row["episode_return"])}
-                    for row in csv.DictReader(handle)}
-    return {int(record["seed"]): record for record in json.loads(path.read_text())["records"]}
+            rows = list(csv.DictReader(handle))
+        methods = sorted({row["method"] for row in rows})
+        if method and method not in methods:
+            raise SystemExit(f"{text}: no method {method!r} in {path}; it holds {methods}")
+        if not method and len(methods) > 1:
+            raise SystemExit(f"{path} holds {len(methods)} methods {methods}: pick one as {path}#METHOD")
+        return {int(row["seed"]): {**row, "episode_return": float(row["episode_return"])}
+                for row in rows if not method or row["method"] == method}
+    payload = json.loads(path.read_text())
+    if "records" not in payload:
+        raise SystemExit(f"{path}: no 'records'; expected an evaluation job (a run's eval/<split>/<method>.json or "
+                         "select/<run>/step<k>.json), or pass the episodes.csv of an evaluate --out folder")
+    return {int(record["seed"]): record for record in payload["records"]}
 
 
 def paired(a: dict[int, dict], b: dict[int, dict]) -> dict[str, object]:
@@ -77,7 +97,11 @@ def main() -> None:
     parser.add_argument("--files", nargs="+", help="compare these saved evaluations instead, the first with each")
     args = parser.parse_args()
     if args.files:
-        named = [(Path(f).stem if Path(f).is_file() else Path(f).name, load_records(Path(f))) for f in args.files]
+        if args.run or args.methods:
+            parser.error("give RUN_DIR and METHOD, or --files, not both")
+        if len(args.files) < 2:
+            parser.error("--files needs at least two evaluations: the first is compared with each other one")
+        named = [(f, load_records(f)) for f in args.files]
     else:
         if not args.run or not args.methods:
             parser.error("give RUN_DIR and METHOD, or --files")
@@ -85,7 +109,7 @@ def main() -> None:
         if not folder.is_dir():
             raise SystemExit(f"{folder}: no such folder; expected a finished run's {args.group}/{args.split}/")
         others = args.methods[1:] or sorted(p.stem for p in folder.glob("*.json") if p.stem != args.methods[0])
-        named = [(m, load_records(folder / f"{m}.json")) for m in [args.methods[0], *others]]
+        named = [(m, load_records(folder / f"{m}.json")) for m in [args.methods[0], *others]]  # SystemExit if absent
     print("| A - B | episodes | success (points) | collision (points) | episode return | only A / only B succeeds |")
     print("| --- | ---: | --- | --- | --- | ---: |")
     (name_a, a), rest = named[0], named[1:]

@@ -33,6 +33,7 @@ Double DQN target).
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -73,6 +74,17 @@ class DQfD(DQN):
         super().__init__(policy, env, **kwargs)
         if demonstrations is not None:
             self.set_demonstrations(*demonstrations)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        n_steps = max(int(getattr(self, "n_steps", 1) or 1), int(self.replay_buffer_kwargs.get("n_steps", 1)))
+        if isinstance(self.q_net, PriorQNetwork) and n_steps > 1:
+            warnings.warn(
+                f"n-step returns (n = {n_steps}) with prior_temperature: the soft target charges the KL term once "
+                f"every {n_steps} steps (the in-between steps' rewards enter as they are), so the regularisation is "
+                f"about prior_temperature / {n_steps} per step; use n_steps=1 for the exact objective", stacklevel=2)
+        if isinstance(self.q_net, PriorQNetwork):
+            self.policy.soft_target_loop = True  # GPTQPolicy warns when something else trains a prior
 
     def set_demonstrations(self, observations: np.ndarray, actions: np.ndarray) -> None:
         """Use these ``(observation, action)`` pairs for the margin loss (replacing any earlier ones).

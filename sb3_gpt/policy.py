@@ -205,7 +205,16 @@ class GPTQPolicy(DQNPolicy):
 
     def set_training_mode(self, mode: bool) -> None:
         """SB3 calls this before every ``predict`` and every gradient step, and ``nn.Module.train`` walks every
-        submodule: do it only when the mode changes (docs/benchmarks.md, "Scale", has the profile)."""
+        submodule: do it only when the mode changes (docs/benchmarks.md, "Scale", has the profile).
+
+        With a prior (``prior_temperature > 0``), the first switch to training mode warns unless :class:`DQfD`, whose
+        loop has the soft target, set ``soft_target_loop``: SB3's own ``DQN.train`` would fit the scores as plain
+        Q-values."""
+        if mode and self.prior_temperature > 0 and not getattr(self, "soft_target_loop", False):
+            warnings.warn("GPTQPolicy(prior_temperature > 0) trained by a loop without the soft target (e.g. SB3's "
+                          "DQN): it fits Q + beta log pi0 as plain Q-values. Train it with sb3_gpt.DQfD "
+                          "(margin_weight=0.0 for no margin loss)", stacklevel=2)
+            self.soft_target_loop = True  # once
         if self.training != mode or self.q_net.training != mode:
             super().set_training_mode(mode)
 

@@ -53,6 +53,7 @@ class PriorQNetwork(QNetwork):
         if not prior_temperature > 0:
             raise ValueError(f"prior_temperature must be > 0, got {prior_temperature}")
         self.prior_temperature = float(prior_temperature)
+        self.gpt_config = gpt_config
         self.share_backbone = bool(share_backbone)
         self.prior_backbone = None if share_backbone else GPTBackbone(gpt_config)
         self.prior_head = nn.Linear(features_dim, int(action_space.n))
@@ -91,7 +92,8 @@ class PriorQNetwork(QNetwork):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(prior_temperature=self.prior_temperature, share_backbone=self.share_backbone)
+        data.update(prior_temperature=self.prior_temperature, gpt_config=self.gpt_config,
+                    share_backbone=self.share_backbone)
         return data
 
 

@@ -42,3 +42,17 @@ def test_evaluations_without_a_shared_seed_are_refused(tmp_path: Path) -> None:
     b = paired_comparison.load_records(_job(tmp_path / "b.json", ["success"], [1.0], first_seed=2))
     with pytest.raises(SystemExit, match="share no seed"):
         paired_comparison.paired(a, b)
+
+
+def test_a_csv_of_several_methods_needs_one_named(tmp_path: Path) -> None:
+    csv_path = tmp_path / "episodes.csv"
+    csv_path.write_text("method,seed,outcome,episode_return\n"
+                        "x,1,success,5.0\nx,2,collision,-9.0\ny,1,timeout,0.5\ny,2,success,4.0\n")
+    with pytest.raises(SystemExit, match=r"holds 2 methods \['x', 'y'\]: pick one as .*#METHOD"):
+        paired_comparison.load_records(tmp_path)
+    x = paired_comparison.load_records(f"{tmp_path}#x")
+    assert {seed: r["outcome"] for seed, r in x.items()} == {1: "success", 2: "collision"}
+    with pytest.raises(SystemExit, match=r"no method 'z'"):
+        paired_comparison.load_records(f"{csv_path}#z")
+    with pytest.raises(SystemExit, match="no such file"):
+        paired_comparison.load_records(tmp_path / "missing.json")

@@ -503,6 +503,10 @@ def _check_dqn_arguments(train: TrainSection) -> None:
         _check_rules(f"train.{table}", arguments, _DQN_ARGUMENTS, "stable_baselines3.DQN")
         _check_rules(f"train.{table}.policy_kwargs", arguments.get("policy_kwargs", {}), _GPT_POLICY_ARGUMENTS,
                      "sb3_gpt.GPTQPolicy")
+        if table != "finetune" and arguments.get("policy_kwargs", {}).get("prior_temperature", 0):
+            raise PresetError(f"train.{table}.policy_kwargs has prior_temperature, which regularises toward the "
+                              "pretrained clone: only the fine-tuned variants have one; put it in "
+                              "train.finetune.policy_kwargs")
     # a variant's policy_kwargs are its recipe's, else common's (the tables are merged one level deep)
     for variant in train.variants:
         recipe = "finetune" if is_finetuned(variant) else "scratch"

@@ -39,7 +39,7 @@ from intersection_gym.reproduce.pipeline import (
     offline_skipped,
     runnable_jobs,
 )
-from intersection_gym.reproduce.preset import Preset
+from intersection_gym.reproduce.preset import Preset, is_finetuned
 from intersection_gym.reproduce.training import history_length, run_name
 from intersection_gym.rollout import rollout
 
@@ -325,11 +325,13 @@ def _markdown(preset: Preset, meta: Mapping[str, Any], tables: Mapping[str, Any]
     if preset.train.margin_weight > 0:
         lines += [f"DRL-GPT fine-tuning: DQfD (`sb3_gpt.DQfD`: Double DQN targets plus the large-margin loss on the "
                   f"pretraining pairs, margin {preset.train.margin}, weight {preset.train.margin_weight})."]
-    beta = preset.train.finetune.get("policy_kwargs", {}).get("prior_temperature", 0)
-    if beta > 0:
+    beta = {**preset.train.common, **preset.train.finetune}.get("policy_kwargs", {}).get("prior_temperature", 0)
+    if beta > 0 and any(is_finetuned(variant) for variant in preset.train.variants):
+        n_steps = int({**preset.train.common, **preset.train.finetune}.get("n_steps", 1))
+        every = "every step" if n_steps == 1 else f"once every {n_steps} steps (n-step returns, n = {n_steps})"
         lines += [f"DRL-GPT fine-tuning: Q-learning regularised toward the clone (`sb3_gpt.prior_q`: the return minus "
-                  f"{beta:g} x the KL divergence from the frozen clone's policy at every step; soft TD targets; the "
-                  f"greedy action maximises Q + {beta:g} log pi_clone)."]
+                  f"{beta:g} x the KL divergence from the frozen clone's policy, charged at {every}; soft TD targets; "
+                  f"the greedy action maximises Q + {beta:g} log pi_clone)."]
     lines += [""]
     if tables["transfer"]:
         lines += ["## Transfer: trained on the preset's env, evaluated elsewhere (TES seeds)", "",

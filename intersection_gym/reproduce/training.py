@@ -213,7 +213,8 @@ def uses_margin_loss(preset: Preset, variant: str) -> bool:
 def uses_prior(preset: Preset, variant: str) -> bool:
     """Whether a run fine-tunes regularised toward its clone: ``drl_gpt`` (``_k<K>``) with
     ``train.finetune.policy_kwargs.prior_temperature > 0`` (``sb3_gpt.prior_q``)."""
-    return is_finetuned(variant) and preset.train.finetune.get("policy_kwargs", {}).get("prior_temperature", 0) > 0
+    policy_kwargs = {**preset.train.common, **preset.train.finetune}.get("policy_kwargs", {})  # as _dqn_kwargs merges
+    return is_finetuned(variant) and policy_kwargs.get("prior_temperature", 0) > 0
 
 
 def uses_dqfd(preset: Preset, variant: str) -> bool:

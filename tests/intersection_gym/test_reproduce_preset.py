@@ -50,6 +50,11 @@ def test_a_copied_and_edited_file_is_a_preset(tmp_path):
     ("pretrain.dagger_rounds=-1", "pretrain.dagger_rounds = -1 is out of range; expected at least 0"),
     ("train.margin=0.0", r"train.margin = 0.0 is out of range; expected > 0"),
     ("train.margin_weight=-1.0", "train.margin_weight = -1.0 is out of range; expected at least 0.0"),
+    # only a fine-tuned variant has a clone to be regularised toward
+    ("train.common.policy_kwargs={prior_temperature=0.3}",
+     r"train.common.policy_kwargs has prior_temperature.*put it in train.finetune.policy_kwargs"),
+    ("train.finetune.policy_kwargs={prior_temperature=-0.3}",
+     r"prior_temperature = -0.3 .*expected a finite number >= 0"),
 ])
 def test_bad_values_name_the_key_and_what_is_allowed(override, message):
     with pytest.raises(PresetError, match=message):

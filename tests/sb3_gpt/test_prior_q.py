@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -92,9 +94,14 @@ def test_the_td_target_is_the_soft_value_of_the_target_network(make_env, pretrai
 
 def test_save_and_load_keep_the_prior_and_the_actions(make_env, pretrained_checkpoint: Path, random_observations,
                                                       tmp_path: Path) -> None:
-    model = _model(make_env, pretrained_checkpoint, beta=0.3, freeze=False, learning_rate=1e-3)
+    checkpoint = tmp_path / "gpt"
+    shutil.copytree(pretrained_checkpoint, checkpoint)
+    model = _model(make_env, checkpoint, beta=0.3, freeze=False, learning_rate=1e-3)
     model.learn(300)
+    with torch.no_grad():
+        model.q_net.prior_head.bias.add_(0.5)  # a prior the checkpoint does not hold: it must come from the zip
     model.save(tmp_path / "m.zip")
+    shutil.rmtree(checkpoint)
     loaded = DQN.load(tmp_path / "m.zip", device="cpu")
     assert isinstance(loaded.q_net, PriorQNetwork) and loaded.policy.prior_temperature == 0.3
     obs = random_observations(np.random.default_rng(8), 200, history=3)
@@ -107,13 +114,30 @@ def test_non_deterministic_predict_samples_the_regularised_policy(make_env, pret
     model = _model(make_env, pretrained_checkpoint, beta=2.0, freeze=True)
     obs = np.repeat(random_observations(np.random.default_rng(9), 1, history=3), 4000, axis=0)
     with torch.no_grad():
+        model.q_net.q_net[0].bias.copy_(torch.tensor([0.0, 1.5, -1.0]))  # pi differs from the clone's pi0
+        prior = torch.softmax(model.q_net.q_and_log_prior(torch.from_numpy(obs[:1]))[1], -1)[0].numpy()
         expected = torch.softmax(model.q_net(torch.from_numpy(obs[:1])) / 2.0, -1)[0].numpy()
     torch.manual_seed(1)
     actions = model.policy._predict(torch.from_numpy(obs), deterministic=False).numpy()
     shares = np.bincount(actions, minlength=len(expected)) / len(actions)
     np.testing.assert_allclose(shares, expected, atol=0.03)
+    assert np.abs(expected - prior).max() > 0.1  # so sampling the clone instead would fail the check above
 
 
 def test_bad_temperature_is_refused(make_env, pretrained_checkpoint: Path) -> None:
     with pytest.raises(ValueError, match="prior_temperature must be a finite number >= 0, got -1"):
         _model(make_env, pretrained_checkpoint, beta=-1.0, freeze=False)
+
+
+def test_a_loop_without_the_soft_target_is_warned_about(make_env, pretrained_checkpoint: Path) -> None:
+    kwargs = {"policy_kwargs": gpt_policy_kwargs(pretrained_checkpoint, prior_temperature=0.3), **SMALL_DQN}
+    with pytest.warns(UserWarning, match="trained by a loop without the soft target"):
+        DQN("GPTQPolicy", make_env(3), **kwargs).learn(120)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # DQfD, whose loop has the soft target: no warning
+        DQfD("GPTQPolicy", make_env(3), margin_weight=0.0, **kwargs).learn(120)
+
+
+def test_n_step_returns_are_warned_about(make_env, pretrained_checkpoint: Path) -> None:
+    with pytest.warns(UserWarning, match=r"n-step returns \(n = 3\) with prior_temperature.*once every 3 steps"):
+        _model(make_env, pretrained_checkpoint, beta=0.3, freeze=True, n_steps=3)
