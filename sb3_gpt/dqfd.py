@@ -24,6 +24,10 @@ The demonstrations are not saved with the model (a large array, and the data is 
 batches are drawn from a generator of the model's own, seeded by ``seed`` / :meth:`DQfD.set_random_seed`, not from
 numpy's global one (which SB3's replay buffer and exploration draw from).
 
+With ``GPTQPolicy(prior_temperature > 0)`` (Q-learning regularised toward the frozen clone, :mod:`sb3_gpt.prior_q`)
+the loop computes that method's soft target instead of the Double DQN one, and puts the TD loss on ``Q`` rather
+than on the score the policy acts on; ``margin_weight = 0.0`` then gives the regularised method alone.
+
 :meth:`DQfD.train` is SB3's ``DQN.train`` loop with the two changes written into it: SB3 computes the TD loss
 inside its loop, with no method to override for the target or the loss, so the loop is copied. The copy is that of
 SB3 2.7 to 2.9 (the versions ``pyproject.toml`` allows); ``tests/sb3_gpt/test_dqfd.py`` checks that with
