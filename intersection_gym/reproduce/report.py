@@ -40,7 +40,7 @@ from intersection_gym.reproduce.pipeline import (
     runnable_jobs,
 )
 from intersection_gym.reproduce.preset import Preset, is_finetuned
-from intersection_gym.reproduce.training import history_length, run_name
+from intersection_gym.reproduce.training import history_length, prior_temperature, run_name
 from intersection_gym.rollout import rollout
 
 LABELS = {  # the baselines' labels are the method registry's (intersection_gym.methods)
@@ -325,7 +325,7 @@ def _markdown(preset: Preset, meta: Mapping[str, Any], tables: Mapping[str, Any]
     if preset.train.margin_weight > 0:
         lines += [f"DRL-GPT fine-tuning: DQfD (`sb3_gpt.DQfD`: Double DQN targets plus the large-margin loss on the "
                   f"pretraining pairs, margin {preset.train.margin}, weight {preset.train.margin_weight})."]
-    beta = {**preset.train.common, **preset.train.finetune}.get("policy_kwargs", {}).get("prior_temperature", 0)
+    beta = prior_temperature(preset)
     if beta > 0 and any(is_finetuned(variant) for variant in preset.train.variants):
         n_steps = int({**preset.train.common, **preset.train.finetune}.get("n_steps", 1))
         every = "every step" if n_steps == 1 else f"once every {n_steps} steps (n-step returns, n = {n_steps})"

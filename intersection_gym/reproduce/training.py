@@ -210,11 +210,16 @@ def uses_margin_loss(preset: Preset, variant: str) -> bool:
     return is_finetuned(variant) and preset.train.margin_weight > 0
 
 
+def prior_temperature(preset: Preset) -> float:
+    """The fine-tuned variants' ``prior_temperature`` (``sb3_gpt.prior_q``; 0: none). Only ``train.finetune`` can
+    give it (the preset check refuses it in the other tables)."""
+    return float(preset.train.finetune.get("policy_kwargs", {}).get("prior_temperature", 0))
+
+
 def uses_prior(preset: Preset, variant: str) -> bool:
-    """Whether a run fine-tunes regularised toward its clone: ``drl_gpt`` (``_k<K>``) with
-    ``train.finetune.policy_kwargs.prior_temperature > 0`` (``sb3_gpt.prior_q``)."""
-    policy_kwargs = {**preset.train.common, **preset.train.finetune}.get("policy_kwargs", {})  # as _dqn_kwargs merges
-    return is_finetuned(variant) and policy_kwargs.get("prior_temperature", 0) > 0
+    """Whether a run fine-tunes regularised toward its clone: ``drl_gpt`` (``_k<K>``) with a
+    :func:`prior_temperature` above 0."""
+    return is_finetuned(variant) and prior_temperature(preset) > 0
 
 
 def uses_dqfd(preset: Preset, variant: str) -> bool:
