@@ -99,6 +99,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         except (ValueError, OSError) as error:  # CheckpointError and AgentError are ValueErrors
             parser.error(f"--model {model}: {error}")
     scenario, trained_env = args.scenario, None
+    scenario_source = "--scenario"
     if scenario is None:  # the env the agents were trained on, exactly as recorded (else the default scenario)
         trained_on = {model: trained for model, _, _, trained in resolved if trained is not None}
         if len({json.dumps(env["base"], sort_keys=True) for env in trained_on.values()}) > 1:
@@ -107,6 +108,9 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         if trained_on:
             trained_env = next(iter(trained_on.values()))
             scenario = trained_env["scenario"]
+            scenario_source = "recorded by the agents"
+        else:
+            scenario_source = "the default: --scenario not given and no model records one"
         unrecorded = [model for model, _, _, trained in resolved if trained is None]
         if unrecorded:  # a DQN .zip, a checkpoint or an offline policy: the command does not know their scenario
             print(f"note: {', '.join(unrecorded)} record{'s' if len(unrecorded) == 1 else ''} no scenario; "
@@ -144,7 +148,8 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     if args.out:
         meta = {"command": f"{parser.prog} {shlex.join(argv)}",
                 "date": date.today().isoformat(), "seeds": [seeds.start, seeds.stop], "config": base.to_dict(),
-                "scenario": scenario or "default", "models": models}
+                "scenario": scenario or "default",
+                "scenario_source": scenario_source, "models": models}
         for path in write_results(args.out, records, summaries, meta):
             print(f"wrote {path}")
     return 0

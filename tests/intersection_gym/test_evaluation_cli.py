@@ -58,6 +58,9 @@ def test_cli_evaluates_trained_agents_beside_the_baselines(tmp_path, capsys):
             "'default' (pass --scenario to choose)") in captured.err
     payload = json.loads((tmp_path / "out" / "results.json").read_text())
     assert list(payload["episodes"]) == ["gpt", "agents/model"]
+    # results.json says the scenario was a fallback, not a choice (a reader of the file sees no stderr)
+    assert payload["meta"]["scenario"] == "default"
+    assert payload["meta"]["scenario_source"] == "the default: --scenario not given and no model records one"
     config = method_config("rbs", {"history_length": 2})
     direct = evaluate_decision_maker(ClonedPolicy(gpt), config, range(TUNING_SEEDS.start, TUNING_SEEDS.start + 2),
                                      progress=False)
