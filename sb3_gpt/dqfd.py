@@ -9,7 +9,8 @@ pairs, the supervised loss
     J_E = mean over the batch of [ max_a (Q(s, a) + margin * [a != a_E]) - Q(s, a_E) ]
 
 which is zero once the demonstrated action ``a_E`` beats every other action by ``margin``. The total loss is SB3's
-Huber TD loss on the replay batch plus ``margin_weight * J_E``. As in DQfD the TD target is Double DQN's
+Huber TD loss on the replay batch (``huber_delta`` sets where it turns linear) plus ``margin_weight * J_E``.
+As in DQfD the TD target is Double DQN's
 (``double_q``: the online network picks the next action, the target network values it), which curbs the
 overestimation that plain max targets feed into the greedy policy. Unlike the full DQfD this keeps SB3's uniform
 replay (no prioritised replay, no dueling head, no demonstration-only pre-phase) and puts no TD loss on the
@@ -37,6 +38,7 @@ Double DQN target).
 
 from __future__ import annotations
 
+import math
 import warnings
 from typing import Any
 
@@ -58,12 +60,16 @@ class DQfD(DQN):
     :param margin_weight: ``lambda``, the weight of the margin loss against the TD loss (DQfD: 1.0)
     :param demo_batch_size: demonstrated pairs per gradient step (default: the replay ``batch_size``)
     :param double_q: Double DQN's TD target (DQfD's); ``False`` keeps SB3's ``max`` over the target network
+    :param huber_delta: where the TD loss turns from squared to linear (SB3's Huber loss: 1.0; ``math.inf``: the
+        squared error). Past ``delta`` every TD error pulls with the same force, so a terminal penalty much larger
+        than ``delta`` (a collision's ``-reward.collision``) is learned at the rate of a small one: set it to the
+        scale of the largest reward
     :param kwargs: everything else, as :class:`stable_baselines3.DQN` takes it
     """
 
     def __init__(self, policy: Any, env: Any, demonstrations: tuple[np.ndarray, np.ndarray] | None = None,
                  margin: float = 0.8, margin_weight: float = 1.0, demo_batch_size: int | None = None,
-                 double_q: bool = True, **kwargs: Any) -> None:
+                 double_q: bool = True, huber_delta: float = 1.0, **kwargs: Any) -> None:
         if not margin > 0:
             raise ValueError(f"margin must be > 0, got {margin}")
         if margin_weight < 0:
@@ -71,7 +77,10 @@ class DQfD(DQN):
         if demo_batch_size is not None and demo_batch_size < 1:
             raise ValueError(f"demo_batch_size must be >= 1, got {demo_batch_size}")
         self.margin, self.margin_weight, self.demo_batch_size = float(margin), float(margin_weight), demo_batch_size
+        if not huber_delta > 0:  # also refuses NaN
+            raise ValueError(f"huber_delta must be > 0 (math.inf: the squared error), got {huber_delta}")
         self.double_q = bool(double_q)
+        self.huber_delta = float(huber_delta)
         self._demo_obs: th.Tensor | None = None
         self._demo_actions: th.Tensor | None = None
         self._demo_rng = np.random.default_rng()  # seeded by set_random_seed (SB3 calls it with `seed` on setup)
@@ -163,7 +172,7 @@ class DQfD(DQN):
             else:
                 q_values = td_q = self.q_net(observations)
             current_q_values = th.gather(td_q[:n_replay], dim=1, index=replay_data.actions.long())
-            loss = td_loss = F.smooth_l1_loss(current_q_values, target_q_values)
+            loss = td_loss = self._td_loss(current_q_values, target_q_values)
             td_losses.append(td_loss.item())
             if use_demos:
                 demo_loss = self._margin_loss_of(q_values[n_replay:], self._demo_actions[picks])
@@ -178,6 +187,14 @@ class DQfD(DQN):
         self.logger.record("train/loss", np.mean(td_losses))
         if margin_losses:
             self.logger.record("train/margin_loss", np.mean(margin_losses))
+
+    def _td_loss(self, current: th.Tensor, target: th.Tensor) -> th.Tensor:
+        """The TD loss with :attr:`huber_delta`; at 1.0 SB3's own call, so the default stays SB3's bit for bit."""
+        if self.huber_delta == 1.0:
+            return F.smooth_l1_loss(current, target)
+        if math.isinf(self.huber_delta):
+            return F.mse_loss(current, target)
+        return F.huber_loss(current, target, delta=self.huber_delta)
 
     def _normalize_demo_obs(self, observations: th.Tensor) -> th.Tensor:
         """Demonstrations are kept raw; with ``VecNormalize`` the replay batches are normalised with its current

@@ -547,6 +547,8 @@ def _comparable(preset_dict: Mapping[str, Any]) -> dict[str, Any]:
     data.pop("name", None)
     data.pop("offline", None)
     data.get("run", {}).pop("workers", None)
+    if "train" in data:  # recorded before the key existed: those runs trained with SB3's Huber loss, delta 1
+        data["train"].setdefault("huber_delta", 1.0)
     return data
 
 

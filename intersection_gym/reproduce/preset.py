@@ -89,6 +89,7 @@ class TrainSection:
     checkpoint_every: int = 4_000
     margin_weight: float = 0.0
     margin: float = 0.8
+    huber_delta: float = 1.0
     common: dict = field(default_factory=dict)
     finetune: dict = field(default_factory=dict)
     scratch: dict = field(default_factory=dict)
@@ -137,7 +138,7 @@ _MINIMUM = {"run.workers": 1, "demos.episodes": 2, "pretrain.context_length": 1,
             "train.eval_episodes": 1, "train.checkpoint_every": 1, "evaluate.episodes": 1, "transfer.episodes": 0,
             "evaluate.selection_episodes": 0, "evaluate.selection_candidates": 1, "offline.n_steps": 1,
             "report.clip_frames": 1}
-_ABOVE = {"pretrain.lr": 0.0, "train.margin": 0.0}  # exclusive lower bounds
+_ABOVE = {"pretrain.lr": 0.0, "train.margin": 0.0, "train.huber_delta": 0.0}  # exclusive lower bounds
 # episode counts are the first seeds of a fixed range (scenario_seeds.py): more than it holds cannot be run
 # demonstrations may try default_max_seeds(episodes) = 2 x episodes + 100 TRS seeds from 0, below DAgger's seeds
 _MAXIMUM = {"demos.episodes": ((DAGGER_FIRST_SEED - default_max_seeds(0)) // 2,
@@ -317,6 +318,11 @@ def _check_choices(preset: Preset) -> None:
         raise PresetError(f"pretrain.ablation_context_length = {short} equals pretrain.context_length: the ablation "
                           "compares two context lengths; give another one, or 0 for none")
     within("evaluate.model", (preset.evaluate.model,), ("best", "last"))
+    regularised = float(preset.train.finetune.get("policy_kwargs", {}).get("prior_temperature", 0)) > 0
+    if preset.train.huber_delta != 1.0 and not (preset.train.margin_weight > 0 or regularised):
+        raise PresetError(f"train.huber_delta = {preset.train.huber_delta!r} sets the TD loss of the runs "
+                          "sb3_gpt.DQfD trains (train.margin_weight > 0, or a prior_temperature in "
+                          "train.finetune.policy_kwargs); this preset has none, so it would change nothing")
     if preset.evaluate.selection_episodes and preset.evaluate.model != "best":
         raise PresetError(f"evaluate.selection_episodes = {preset.evaluate.selection_episodes} selects the best "
                           f"checkpoint, but evaluate.model = {preset.evaluate.model!r}: set model = \"best\" or "

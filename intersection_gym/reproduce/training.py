@@ -275,6 +275,8 @@ def _dqn_kwargs(preset: Preset, variant: str, checkpoint: Path) -> dict:
     kwargs = {**preset.train.common, **recipe}
     if uses_margin_loss(preset, variant):
         kwargs.update(margin=preset.train.margin, margin_weight=preset.train.margin_weight)
+    if uses_dqfd(preset, variant):
+        kwargs["huber_delta"] = preset.train.huber_delta
     policy_kwargs = dict(kwargs.pop("policy_kwargs", {}))
     if history_length(preset, variant) > 1:
         # (K, N, F) observations share K - 1 steps with the next: store each step once (sb3_gpt.history_buffer)

@@ -50,6 +50,7 @@ def test_a_copied_and_edited_file_is_a_preset(tmp_path):
     ("pretrain.dagger_rounds=-1", "pretrain.dagger_rounds = -1 is out of range; expected at least 0"),
     ("train.margin=0.0", r"train.margin = 0.0 is out of range; expected > 0"),
     ("train.margin_weight=-1.0", "train.margin_weight = -1.0 is out of range; expected at least 0.0"),
+    ("train.huber_delta=0.0", r"train.huber_delta = 0.0 is out of range; expected > 0"),
     # only a fine-tuned variant has a clone to be regularised toward
     ("train.common.policy_kwargs={prior_temperature=0.3}",
      r"train.common.policy_kwargs has prior_temperature.*put it in train.finetune.policy_kwargs"),
@@ -59,6 +60,13 @@ def test_a_copied_and_edited_file_is_a_preset(tmp_path):
 def test_bad_values_name_the_key_and_what_is_allowed(override, message):
     with pytest.raises(PresetError, match=message):
         load_preset("quick", [override])
+
+
+def test_a_huber_delta_that_no_run_would_use_is_refused():
+    assert load_preset("quick", ["train.huber_delta=10.0"]).train.huber_delta == 10.0  # quick fine-tunes with DQfD
+    with pytest.raises(PresetError, match=r"train.huber_delta = 10.0 sets the TD loss of the runs sb3_gpt.DQfD "
+                                          r"trains .* this preset has none, so it would change nothing"):
+        load_preset("quick", ["train.margin_weight=0.0", "train.huber_delta=10.0"])
 
 
 def test_a_shipped_name_wins_over_a_folder_of_that_name(tmp_path, monkeypatch):

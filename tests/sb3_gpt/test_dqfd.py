@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -187,8 +188,39 @@ def test_bad_demonstrations_are_refused_with_what_was_expected(make_env, obs_sha
         model.set_demonstrations(np.zeros(obs_shape, np.float32), actions)
 
 
+class PenaltyToyEnv(ToyEntityEnv):
+    """The toy env whose reward is ``-penalty`` for an action other than the expert's (and 0 for the expert's)."""
+
+    def __init__(self, penalty: float) -> None:
+        super().__init__()
+        self.penalty = penalty
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        obs, reward, terminated, truncated, info = super().step(action)
+        return obs, -self.penalty * (1.0 - reward), terminated, truncated, info
+
+
+@pytest.mark.parametrize(("delta", "same"), [(1.0, True), (10.0, False), (math.inf, False)])
+def test_past_huber_delta_a_larger_penalty_trains_the_same(delta, same) -> None:
+    """With SB3's Huber loss (delta 1) a penalty of 10 and one of 100 move the parameters identically while the
+    Q-values are far from both (every such TD error pulls with the same force): the penalty's size is lost. A
+    delta at the penalty's scale (or the squared error) keeps it."""
+    params = []
+    for penalty in (10.0, 100.0):
+        model = DQfD("MlpPolicy", PenaltyToyEnv(penalty), margin_weight=0.0, huber_delta=delta, seed=3,
+                     **SMALL_DQN)
+        model.learn(48)
+        assert model.replay_buffer.rewards[:48].min() == -penalty
+        _gradient_steps(model, 10)
+        params.append(model.policy.state_dict())
+    identical = all(torch.equal(params[0][k], params[1][k]) for k in params[0])
+    assert identical == same
+
+
 @pytest.mark.parametrize(("kwargs", "message"), [
     ({"margin": 0.0}, "margin must be > 0, got 0.0"),
+    ({"huber_delta": 0.0}, r"huber_delta must be > 0 \(math.inf: the squared error\), got 0.0"),
+    ({"huber_delta": math.nan}, "huber_delta must be > 0 .*got nan"),
     ({"margin_weight": -1.0}, "margin_weight must be >= 0, got -1.0"),
     ({"demo_batch_size": 0}, "demo_batch_size must be >= 1, got 0"),
 ])
