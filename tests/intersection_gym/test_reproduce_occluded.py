@@ -11,7 +11,7 @@ from intersection_gym.reproduce.__main__ import main
 from intersection_gym.reproduce.pipeline import _write_selection, job_path
 from intersection_gym.scenario_seeds import SELECTION_SEEDS, VALIDATION_SEEDS
 from intersection_gym.training_callbacks import load_dqn
-from sb3_gpt import NStepHistoryReplayBuffer, load_checkpoint, read_checkpoint_config
+from sb3_gpt import HistoryReplayBuffer, load_checkpoint, read_checkpoint_config
 from sb3_gpt.prior_q import PriorQNetwork
 
 
@@ -37,12 +37,17 @@ def test_the_occluded_quick_preset_runs_the_occluded_experiments_stages(occluded
     assert long["metadata"]["dagger_rounds"][0]["seeds"][1] - long["metadata"]["dagger_rounds"][0]["seeds"][0] == 2
     assert (short["metadata"]["dataset"], short["metadata"]["dagger_dataset"]) == ("demos", "gpt_dagger")
     model = load_dqn(occluded_run / "runs" / "drl_gpt_seed0" / "model.zip", device="cpu")
-    assert model.replay_buffer_class is NStepHistoryReplayBuffer  # (K, N, F) observations stored one step each
-    assert model.replay_buffer_kwargs == {"n_steps": 3, "gamma": 0.99}  # the preset's n_steps, as SB3 would
+    # (K, N, F) observations stored one step each, with one-step targets: train.finetune's n_steps (1) over
+    # train.common's (3)
+    assert model.replay_buffer_class is HistoryReplayBuffer and model.replay_buffer_kwargs == {}
+    assert model.huber_delta == preset.train.huber_delta == 10.0  # the DQfD run's TD loss, saved with it
     # fine-tuned regularised toward the clone, which the saved model carries, frozen and equal to the checkpoint's
-    assert isinstance(model.q_net, PriorQNetwork) and model.policy.prior_temperature == 0.3
+    assert isinstance(model.q_net, PriorQNetwork) and model.policy.prior_temperature == 1.0
+    assert model.policy.freeze_backbone
     gpt, _ = load_checkpoint(occluded_run / "gpt")
     assert torch.equal(model.q_net.prior_head.weight, gpt.action_head.weight)
+    mlp = load_dqn(occluded_run / "runs" / "mlp_seed0" / "model.zip", device="cpu")
+    assert not hasattr(mlp, "huber_delta") and mlp.n_steps == 3  # SB3's DQN, train.common's n-step returns
     for run in ("drl_gpt_seed0", "drl_gpt_k1_seed0", "mlp_seed0"):
         folder = occluded_run / "runs" / run
         selection = json.loads((folder / "selection.json").read_text())
