@@ -42,7 +42,7 @@ from intersection_gym.evaluation import make_decision_maker, method_config
 from intersection_gym.methods import EXPERT
 from intersection_gym.offline_rl import missing_d3rlpy
 from intersection_gym.parallel_evaluation import DecisionMakerSpec, EvaluationJob, evaluate_jobs
-from intersection_gym.reproduce.preset import SPLITS, Preset, PresetError
+from intersection_gym.reproduce.preset import SPLITS, Preset, PresetError, with_defaults
 from intersection_gym.reproduce.training import checkpoint_datasets, history_length, pretrained_folder, run_name
 from intersection_gym.scenario_seeds import DAGGER_FIRST_SEED, DAGGER_NO_ATTENTION_OFFSET, SELECTION_SEEDS, first_seeds
 
@@ -543,12 +543,10 @@ def _comparable(preset_dict: Mapping[str, Any]) -> dict[str, Any]:
     """The preset without what does not change the other stages' results: the name, the number of worker processes,
     and ``[offline]``, whose rows only add to a run (so they can be added to a finished one, or to one made before
     the section existed); :func:`stage_offline` checks its own policies' settings."""
-    data = json.loads(json.dumps(preset_dict))  # tuples -> lists, as read back from preset.json
+    data = with_defaults(preset_dict)  # a key added since the run was recorded: the run had its default
     data.pop("name", None)
     data.pop("offline", None)
     data.get("run", {}).pop("workers", None)
-    if "train" in data:  # recorded before the key existed: those runs trained with SB3's Huber loss, delta 1
-        data["train"].setdefault("huber_delta", 1.0)
     return data
 
 

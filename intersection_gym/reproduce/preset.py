@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import json
 import math
 import sys
 from collections.abc import Callable, Mapping, Sequence
@@ -306,6 +307,23 @@ def is_finetuned(variant: str) -> bool:
     return variant == "drl_gpt" or variant.startswith(SHORT_CONTEXT_PREFIX)
 
 
+def prior_temperature(preset: Preset) -> float:
+    """The fine-tuned variants' ``prior_temperature`` (``sb3_gpt.prior_q``; 0: none). Only ``train.finetune`` can
+    give it (the preset check refuses it in the other tables)."""
+    return float(preset.train.finetune.get("policy_kwargs", {}).get("prior_temperature", 0))
+
+
+def with_defaults(preset_dict: Mapping[str, Any]) -> dict[str, Any]:
+    """A preset as :meth:`Preset.to_dict` gives it (e.g. read back from a run's ``preset.json``) with every key it
+    lacks set to its default: a preset recorded before a key existed ran with that key's default."""
+    data = json.loads(json.dumps(preset_dict))
+    for name, cls in SECTIONS.items():
+        if isinstance(data.get(name), dict):
+            for f in dataclasses.fields(cls):
+                data[name].setdefault(f.name, _default(f))
+    return json.loads(json.dumps(data))  # tuples -> lists, as in a JSON file
+
+
 def _check_choices(preset: Preset) -> None:
     def within(key: str, values: Sequence[str], allowed: Sequence[str]) -> None:
         bad = [v for v in values if v not in allowed]
@@ -318,8 +336,7 @@ def _check_choices(preset: Preset) -> None:
         raise PresetError(f"pretrain.ablation_context_length = {short} equals pretrain.context_length: the ablation "
                           "compares two context lengths; give another one, or 0 for none")
     within("evaluate.model", (preset.evaluate.model,), ("best", "last"))
-    regularised = float(preset.train.finetune.get("policy_kwargs", {}).get("prior_temperature", 0)) > 0
-    if preset.train.huber_delta != 1.0 and not (preset.train.margin_weight > 0 or regularised):
+    if preset.train.huber_delta != 1.0 and not (preset.train.margin_weight > 0 or prior_temperature(preset) > 0):
         raise PresetError(f"train.huber_delta = {preset.train.huber_delta!r} sets the TD loss of the runs "
                           "sb3_gpt.DQfD trains (train.margin_weight > 0, or a prior_temperature in "
                           "train.finetune.policy_kwargs); this preset has none, so it would change nothing")

@@ -39,8 +39,8 @@ from intersection_gym.reproduce.pipeline import (
     offline_skipped,
     runnable_jobs,
 )
-from intersection_gym.reproduce.preset import Preset, is_finetuned
-from intersection_gym.reproduce.training import history_length, prior_temperature, run_name
+from intersection_gym.reproduce.preset import Preset, is_finetuned, prior_temperature
+from intersection_gym.reproduce.training import history_length, run_name
 from intersection_gym.rollout import rollout
 
 LABELS = {  # the baselines' labels are the method registry's (intersection_gym.methods)

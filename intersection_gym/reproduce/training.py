@@ -42,7 +42,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMoni
 from intersection_gym import ENV_ID
 from intersection_gym.atomic_files import replace_dir, write_json, write_text
 from intersection_gym.config import IntersectionConfig
-from intersection_gym.reproduce.preset import SHORT_CONTEXT_PREFIX, Preset, is_finetuned
+from intersection_gym.reproduce.preset import SHORT_CONTEXT_PREFIX, Preset, is_finetuned, prior_temperature
 from intersection_gym.scenario_seeds import VALIDATION_SEEDS, SuccessiveScenarios, TrainingScenarios
 from intersection_gym.training_callbacks import (
     EpisodeOutcomeCallback,
@@ -208,12 +208,6 @@ def _reported(result: dict, progress: Any, name: str) -> dict:
 def uses_margin_loss(preset: Preset, variant: str) -> bool:
     """Whether a run fine-tunes with DQfD's margin loss: ``drl_gpt`` (``_k<K>``) with ``train.margin_weight > 0``."""
     return is_finetuned(variant) and preset.train.margin_weight > 0
-
-
-def prior_temperature(preset: Preset) -> float:
-    """The fine-tuned variants' ``prior_temperature`` (``sb3_gpt.prior_q``; 0: none). Only ``train.finetune`` can
-    give it (the preset check refuses it in the other tables)."""
-    return float(preset.train.finetune.get("policy_kwargs", {}).get("prior_temperature", 0))
 
 
 def uses_prior(preset: Preset, variant: str) -> bool:

@@ -168,3 +168,21 @@ def test_a_privileged_demonstrator_is_a_baseline_seeing_the_full_view():
         preset_from_dict({"demos": {"demonstrator": "expert", "privileged": True}})
     with pytest.raises(PresetError, match="demos.privileged = 'yes'"):
         preset_from_dict({"demos": {"demonstrator": "rbs", "privileged": "yes"}})
+
+
+def test_a_run_recorded_before_a_key_existed_reads_as_that_keys_default(tmp_path):
+    """A run folder's preset.json written before ``train.huber_delta`` existed is the same preset as today's with the
+    default (SB3's loss), and resuming it is not refused; one that recorded another value is."""
+    import json
+
+    from intersection_gym.reproduce.pipeline import check_same_preset
+    from intersection_gym.reproduce.preset import with_defaults
+
+    older = load_preset("quick").to_dict()
+    del older["train"]["huber_delta"]
+    assert with_defaults(older) == with_defaults(load_preset("quick").to_dict())
+    (tmp_path / "preset.json").write_text(json.dumps(older))
+    check_same_preset(load_preset("quick"), tmp_path, force=False)  # accepted, and recorded anew
+    assert json.loads((tmp_path / "preset.json").read_text())["train"]["huber_delta"] == 1.0
+    with pytest.raises(PresetError, match=r"sections \['train'\] differ"):
+        check_same_preset(load_preset("quick", ["train.huber_delta=10.0"]), tmp_path, force=False)
