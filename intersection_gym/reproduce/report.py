@@ -328,9 +328,9 @@ def _markdown(preset: Preset, meta: Mapping[str, Any], tables: Mapping[str, Any]
     beta = prior_temperature(preset)
     if beta > 0 and any(is_finetuned(variant) for variant in preset.train.variants):
         n_steps = int({**preset.train.common, **preset.train.finetune}.get("n_steps", 1))
-        every = "every step" if n_steps == 1 else f"once every {n_steps} steps (n-step returns, n = {n_steps})"
+        every = "at every step" if n_steps == 1 else f"once every {n_steps} steps (n-step returns, n = {n_steps})"
         lines += [f"DRL-GPT fine-tuning: Q-learning regularised toward the clone (`sb3_gpt.prior_q`: the return minus "
-                  f"{beta:g} x the KL divergence from the frozen clone's policy, charged at {every}; soft TD targets; "
+                  f"{beta:g} x the KL divergence from the frozen clone's policy, charged {every}; soft TD targets; "
                   f"the greedy action maximises Q + {beta:g} log pi_clone)."]
     lines += [""]
     if tables["transfer"]:

@@ -63,6 +63,7 @@ def test_the_occluded_quick_preset_runs_the_occluded_experiments_stages(occluded
     for heading in ("## DRL-GPT against each method (TES)", "## Model selection", "## Table 3 analogue: ablation"):
         assert heading in text
     assert "hidden 1 s before" in text and "deciding from the full view of the world" in text
+    assert "the KL divergence from the frozen clone's policy, charged at every step" in text  # n_steps = 1
     assert "regularised toward the clone" in text and "DQfD (" not in text
     assert "A toy-sized run" in text and "Scenario: `occluded`" in text
 
