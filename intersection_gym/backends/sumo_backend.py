@@ -13,10 +13,16 @@ Per episode: ``load()`` the network and route file with the episode's seed (mill
 step), insert the ego at the start of the south arm, then advance ``decision_period / step_length`` simulator steps
 per decision. Collisions are SUMO's own (``--collision.check-junctions``, contact at zero gap, ``warn`` so the
 ego's final pose remains).
+
+A ``load()`` also shuts SUMO's XML parser (Xerces-C) down and starts it again, which rebuilds the parser's static
+tables: about half of a ``load()``. Xerces counts its initialisations and shuts down at the last matching
+termination only, so :func:`_hold_xml_parser` initialises it once more for the life of the process and every
+``load()`` after that skips the rebuild (the same simulation, measured in docs/benchmarks.md).
 """
 
 from __future__ import annotations
 
+import ctypes
 import math
 import os
 import shutil
@@ -50,6 +56,11 @@ _EVENTS = [libsumo.VAR_DEPARTED_VEHICLES_IDS, libsumo.VAR_ARRIVED_VEHICLES_IDS, 
 _SSM_MEASURES = {"minTTC": math.inf, "maxDRAC": 0.0, "minPET": math.inf}
 
 _claim: tuple[int, int] | None = None  # (pid, id(session)) of the backend that owns this process's libsumo
+_xml_parser_held: bool | None = None  # None: not tried yet in this process; then whether the hold took
+# Xerces-C's XMLPlatformUtils::Initialize(const char* locale, const char* nlsHome, PanicHandler*, MemoryManager*),
+# by the namespace of each release that SUMO's wheels have bundled or may bundle.
+_XERCES_INITIALIZE = [f"_ZN11xercesc_{version}16XMLPlatformUtils10Initialize"
+                      "EPKcS2_PNS_12PanicHandlerEPNS_13MemoryManagerE" for version in ("3_2", "3_3", "3_1")]
 
 
 class LibsumoInUseError(BackendError):
@@ -75,6 +86,40 @@ class _Session:
             if _claim == self.claim:
                 _claim = None
             shutil.rmtree(self.workdir, ignore_errors=True)
+
+
+def _hold_xml_parser() -> bool:
+    """Initialise the Xerces-C library that this process's libsumo has loaded once more, and never terminate it,
+    so that SUMO's terminate-and-initialise at each ``load()`` leaves its static tables in place (Xerces shuts down
+    when terminations match initialisations). Best effort, once per process: where the library or its symbol is
+    not found (another platform, a libsumo linked otherwise) nothing changes but the speed.
+
+    :returns: whether the parser is now held
+    """
+    global _xml_parser_held
+    if _xml_parser_held is None:
+        _xml_parser_held = False
+        try:
+            with open("/proc/self/maps") as maps:  # the copy libsumo loaded, wherever its wheel put it
+                paths = {line.split()[-1] for line in maps
+                         if os.path.basename(line.split()[-1]).startswith("libxerces-c")}
+        except OSError:
+            return False
+        for path in sorted(paths):
+            try:
+                library = ctypes.CDLL(path, mode=os.RTLD_NOLOAD | os.RTLD_LAZY)  # only a library already loaded
+            except OSError:
+                continue
+            for name in _XERCES_INITIALIZE:
+                initialize = getattr(library, name, None)
+                if initialize is None:
+                    continue
+                initialize.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_void_p, ctypes.c_void_p]
+                initialize.restype = None
+                initialize(b"en_US", None, None, None)  # Xerces's default locale (XMLUni::fgXercescDefaultLocale)
+                _xml_parser_held = True
+                return True
+    return _xml_parser_held
 
 
 def _heading(sumo_angle_deg: float) -> float:
@@ -115,8 +160,9 @@ class SumoBackend(Backend):
         if config.traffic.initial_road == "populated":
             self._populate(seed)
             warmup_steps -= 1  # the step that inserted them
-        for _ in range(warmup_steps):
-            libsumo.simulationStep()
+        if warmup_steps > 0:  # one call runs them all (SUMO steps to the given time; 0 would mean one step)
+            libsumo.simulationStep(round(libsumo.simulation.getTime() / config.simulation.step_length + warmup_steps)
+                                   * config.simulation.step_length)
         self._insert_ego()
         return self._snapshot(crashed=False, arrived=False, collision_with=None)
 
@@ -173,6 +219,7 @@ class SumoBackend(Backend):
             else:
                 libsumo.start(["sumo", *args])
                 self._session.started = True
+                _hold_xml_parser()  # after start: libsumo has initialised Xerces, which is now surely loaded
         except libsumo.TraCIException as error:
             raise BackendError(f"SUMO could not load the scenario (seed={seed}): {error}") from error
 

@@ -1,12 +1,17 @@
 """Same seed, same episode: across reruns and across env instances."""
 
+import pickle
+import subprocess
+import sys
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
 from intersection_gym.actions import KEEP
+from intersection_gym.backends import sumo_backend
 from tests.conftest import assert_same_episode, run_scripted
 
 
@@ -66,3 +71,40 @@ def test_the_deprecated_ego_control_sumo_gives_the_same_episode_as_simulator(bac
         runs.append(steps)
     assert all("expert_action" in step[4] for step in runs[0][1:])  # the simulator's driver drove
     assert_same_episode(*runs)
+
+
+_UNHELD_EPISODES = """
+import pickle, sys
+import gymnasium as gym
+from intersection_gym.backends import sumo_backend
+from tests.conftest import run_scripted
+sumo_backend._xml_parser_held = False  # as if the hold had been tried and not taken: SUMO's own load() cycle
+runs = []
+for traffic in ({}, {"initial_road": "populated", "warmup": 2.0}):
+    env = gym.make("UnsignalisedIntersection-v0", traffic=traffic)
+    runs.append([run_scripted(env, seed) for seed in (0, 5)])
+    env.close()
+assert sumo_backend._xml_parser_held is False
+with open(sys.argv[1], "wb") as out:
+    pickle.dump(runs, out)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the hold finds libsumo's Xerces in /proc/self/maps")
+def test_holding_the_xml_parser_between_loads_changes_nothing_but_the_time(tmp_path):
+    """SUMO's XML parser stays initialised between loads in this process (the hold takes with the libsumo wheel),
+    and a process without the hold drives the same episodes, on the empty and on the populated road."""
+    out = tmp_path / "unheld.pkl"
+    result = subprocess.run([sys.executable, "-c", _UNHELD_EPISODES, str(out)], capture_output=True, text=True,
+                            timeout=120, cwd=Path(__file__).parents[2])
+    assert result.returncode == 0, result.stderr
+    with out.open("rb") as file:
+        unheld = pickle.load(file)  # written by the child above, a file of this test
+    for traffic, episodes in zip(({}, {"initial_road": "populated", "warmup": 2.0}), unheld):
+        env = gym.make("UnsignalisedIntersection-v0", traffic=traffic)
+        try:
+            for seed, episode in zip((0, 5), episodes):
+                assert_same_episode(run_scripted(env, seed), episode)
+        finally:
+            env.close()
+    assert sumo_backend._xml_parser_held is True
