@@ -9,8 +9,9 @@ optionally, ``aux_weight`` times the MSE of a next-observation prediction.
 
 Batches are shuffled windows at every ``K`` (``window_runs`` trades that for cheaper epochs); a step that several
 windows of a batch share is encoded once (:meth:`WindowDataset.step_batch`).
-Optimisation follows nanoGPT: AdamW with weight decay on matrices only, linear warmup then cosine decay to a
-tenth of ``lr``, gradient-norm clipping. ``seed`` fixes the initialisation and the batch order.
+Optimisation follows nanoGPT: AdamW (PyTorch's fused implementation) with weight decay on matrices only, linear
+warmup then cosine decay to a tenth of ``lr``, gradient-norm clipping. ``seed`` fixes the initialisation and the batch
+order.
 """
 
 from __future__ import annotations
@@ -182,7 +183,8 @@ def pretrain(
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     model = GPT(config).to(device)
-    optimizer = torch.optim.AdamW(_param_groups(model, weight_decay), lr=lr, betas=(0.9, 0.95))
+    # fused: one kernel per parameter group instead of a loop over 40-odd tensors, as GPTQPolicy's Adam
+    optimizer = torch.optim.AdamW(_param_groups(model, weight_decay), lr=lr, betas=(0.9, 0.95), fused=True)
     steps_per_epoch = math.ceil(len(train) / batch_size)
     schedule = _warmup_cosine(warmup_steps, epochs * steps_per_epoch)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, schedule)
