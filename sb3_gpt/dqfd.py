@@ -28,6 +28,10 @@ numpy's global one (which SB3's replay buffer and exploration draw from).
 With ``GPTQPolicy(prior_temperature > 0)`` (Q-learning regularised toward the frozen clone, :mod:`sb3_gpt.prior_q`)
 the loop computes that method's soft target instead of the Double DQN one, and puts the TD loss on ``Q`` rather
 than on the score the policy acts on; ``margin_weight = 0.0`` then gives the regularised method alone.
+With ``cost_threshold`` as well (the safety critic of :mod:`sb3_gpt.prior_q`) it also fits the cost head, by its own
+TD target (one-step transitions only) under a cross-entropy loss added to the TD loss: a transition ends in a
+collision when it ends the episode (terminated, not truncated) with a negative reward, which holds for this
+project's env (an arrival's reward carries its positive bonus) and must hold for another env it is used with.
 
 :meth:`DQfD.train` is SB3's ``DQN.train`` loop with the two changes written into it: SB3 computes the TD loss
 inside its loop, with no method to override for the target or the loss, so the loop is copied. The copy is that of
@@ -98,6 +102,9 @@ class DQfD(DQN):
                 f"about prior_temperature / {n_steps} per step; use n_steps=1 for the exact objective", stacklevel=2)
         if isinstance(self.q_net, PriorQNetwork):
             self.policy.soft_target_loop = True  # GPTQPolicy warns when something else trains a prior
+        if getattr(self.q_net, "cost_head", None) is not None and n_steps > 1:
+            raise ValueError(f"the safety critic (cost_threshold) learns from one-step transitions; got n_steps = "
+                             f"{n_steps}: use n_steps=1")
 
     def set_demonstrations(self, observations: np.ndarray, actions: np.ndarray) -> None:
         """Use these ``(observation, action)`` pairs for the margin loss (replacing any earlier ones).
@@ -144,16 +151,28 @@ class DQfD(DQN):
         The replay batch and the demonstration batch go through the online network in one forward pass."""
         use_demos = self._demo_obs is not None and self.margin_weight > 0.0
         soft = isinstance(self.q_net, PriorQNetwork)
+        safety = soft and self.q_net.cost_head is not None
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         demo_batch = self.demo_batch_size or batch_size
-        td_losses, margin_losses = [], []
+        td_losses, margin_losses, cost_losses = [], [], []
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             # For n-step replay, discount factor is gamma**n_steps (when no early termination)
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
             with th.no_grad():
-                if soft:  # regularised toward a prior (sb3_gpt.prior_q): the soft value, V = beta logsumexp
+                if safety:  # the soft value as below, and the safety critic's target from the same forward pass
+                    next_q, next_log_prior, next_cost_logits = self.q_net_target.q_log_prior_and_cost(
+                        replay_data.next_observations)
+                    beta = self.q_net_target.prior_temperature
+                    next_scores = next_q + beta * next_log_prior
+                    next_q_values = beta * th.logsumexp(next_scores / beta, dim=1, keepdim=True)
+                    next_cost = th.sigmoid(next_cost_logits).gather(
+                        1, self.q_net_target.greedy_actions(next_scores, next_cost_logits))
+                    # a collision ends the episode with a negative reward; an arrival's is positive (its bonus)
+                    collided = replay_data.dones * (replay_data.rewards < 0).float()
+                    cost_target = collided + (1 - replay_data.dones) * self.q_net.cost_gamma * next_cost
+                elif soft:  # regularised toward a prior (sb3_gpt.prior_q): the soft value, V = beta logsumexp
                     next_q_values = self.q_net_target.soft_value(replay_data.next_observations)
                 elif self.double_q:  # the online network picks the next action, the target network values it
                     next_actions = self.q_net(replay_data.next_observations).argmax(dim=1, keepdim=True)
@@ -167,16 +186,21 @@ class DQfD(DQN):
                                      device=self.device)
                 observations = th.cat([observations, self._normalize_demo_obs(self._demo_obs[picks])])
             if soft:  # the TD loss is on Q; acting and the margin loss read the score, Q + beta log pi0
-                q, log_prior = self.q_net.q_and_log_prior(observations)
+                q, log_prior, cost_logits = self.q_net.q_log_prior_and_cost(observations)
                 q_values, td_q = q + self.q_net.prior_temperature * log_prior, q
             else:
                 q_values = td_q = self.q_net(observations)
             current_q_values = th.gather(td_q[:n_replay], dim=1, index=replay_data.actions.long())
             loss = td_loss = self._td_loss(current_q_values, target_q_values)
             td_losses.append(td_loss.item())
+            if safety:  # cross-entropy of C(s, a) against its one-step target, on the replay batch
+                cost_loss = F.binary_cross_entropy_with_logits(
+                    th.gather(cost_logits[:n_replay], dim=1, index=replay_data.actions.long()), cost_target)
+                loss = loss + cost_loss
+                cost_losses.append(cost_loss.item())
             if use_demos:
                 demo_loss = self._margin_loss_of(q_values[n_replay:], self._demo_actions[picks])
-                loss = td_loss + self.margin_weight * demo_loss
+                loss = loss + self.margin_weight * demo_loss
                 margin_losses.append(demo_loss.item())
             self.policy.optimizer.zero_grad()
             loss.backward()
@@ -187,6 +211,8 @@ class DQfD(DQN):
         self.logger.record("train/loss", np.mean(td_losses))
         if margin_losses:
             self.logger.record("train/margin_loss", np.mean(margin_losses))
+        if cost_losses:
+            self.logger.record("train/cost_loss", np.mean(cost_losses))
 
     def _td_loss(self, current: th.Tensor, target: th.Tensor) -> th.Tensor:
         """The TD loss with :attr:`huber_delta`; at 1.0 SB3's own call, so the default stays SB3's bit for bit."""

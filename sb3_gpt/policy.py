@@ -96,6 +96,13 @@ class GPTQPolicy(DQNPolicy):
         for every action (``q_init_scale`` is unused) and the prior gives the ranking. ``0`` (default): plain DQN
         Q-values. Needs ``gpt_checkpoint`` for a new agent (without one the prior has fresh weights, which only
         ``DQN.load`` should see, before it loads the saved ones)
+    :param cost_threshold: ``None`` (default), or with ``prior_temperature > 0`` a probability in ``(0, 1)``: adds a
+        safety critic (:class:`~sb3_gpt.prior_q.PriorQNetwork`), a head estimating each action's discounted
+        probability of ending the episode in a collision, trained by :class:`~sb3_gpt.DQfD`'s loop, and the policy
+        acts only among the actions whose estimate is within this bound (the least risky one where none is)
+    :param cost_gamma: the safety critic's discount per decision, in ``(0, 1)`` (default 0.9: about 10 decisions)
+    :param cost_lr_scale: the safety critic's learning rate is this times the algorithm's (default 10: a linear
+        probe of rare events, at the small learning rates that keep a pretrained Q head; finite, ``> 0``)
     :param torch_compile: compile both Q-networks with ``torch.compile`` (``nn.Module.compile``). On CPU it makes
         gradient steps and ``predict`` faster after a long compilation on first use (PyTorch caches it on disk), so
         it pays in long runs only (``docs/benchmarks.md`` says how long); needs a C++ compiler. The
@@ -121,6 +128,9 @@ class GPTQPolicy(DQNPolicy):
         q_init_scale: float = 1.0,
         q_init_offset: float = 0.0,
         prior_temperature: float = 0.0,
+        cost_threshold: float | None = None,
+        cost_gamma: float = 0.9,
+        cost_lr_scale: float = 10.0,
         torch_compile: bool = False,
         net_arch: list[int] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
@@ -141,6 +151,16 @@ class GPTQPolicy(DQNPolicy):
             raise ValueError(f"q_init_offset must be a finite number, got {q_init_offset}")
         if not (math.isfinite(prior_temperature) and prior_temperature >= 0):
             raise ValueError(f"prior_temperature must be a finite number >= 0, got {prior_temperature}")
+        if cost_threshold is not None:
+            if not 0.0 < cost_threshold < 1.0:
+                raise ValueError(f"cost_threshold must be None or a probability in (0, 1), got {cost_threshold}")
+            if prior_temperature == 0:
+                raise ValueError("cost_threshold (the safety critic) needs prior_temperature > 0: it is part of the "
+                                 "regularised Q-network that sb3_gpt.DQfD trains")
+        if not 0.0 < cost_gamma < 1.0:
+            raise ValueError(f"cost_gamma must be in (0, 1), got {cost_gamma}")
+        if not (math.isfinite(cost_lr_scale) and cost_lr_scale > 0):
+            raise ValueError(f"cost_lr_scale must be a finite number > 0, got {cost_lr_scale}")
         config, pretrained = _resolve_architecture(gpt_checkpoint, gpt_config, observation_space, action_space)
         # read by _build, which DQNPolicy.__init__ calls
         self.gpt_checkpoint = None if gpt_checkpoint is None else str(gpt_checkpoint)
@@ -149,6 +169,9 @@ class GPTQPolicy(DQNPolicy):
         self.freeze_backbone = freeze_backbone
         self.q_init_scale, self.q_init_offset = float(q_init_scale), float(q_init_offset)
         self.prior_temperature = float(prior_temperature)
+        self.cost_threshold = None if cost_threshold is None else float(cost_threshold)
+        self.cost_gamma = float(cost_gamma)
+        self.cost_lr_scale = float(cost_lr_scale)
         self.torch_compile = bool(torch_compile)
         self._pretrained_state = pretrained
         super().__init__(
@@ -178,6 +201,9 @@ class GPTQPolicy(DQNPolicy):
         backbone = self.q_net.features_extractor
         backbone.requires_grad_(not self.freeze_backbone)
         groups = [{"params": list(self.q_net.q_net.parameters()), "lr_scale": 1.0}]
+        cost_head = getattr(self.q_net, "cost_head", None)  # the safety critic's
+        if cost_head is not None:
+            groups.append({"params": list(cost_head.parameters()), "lr_scale": self.cost_lr_scale})
         if not self.freeze_backbone:
             groups.insert(0, {"params": list(backbone.parameters()), "lr_scale": self.backbone_lr_scale})
         kwargs = dict(self.optimizer_kwargs)
@@ -196,7 +222,8 @@ class GPTQPolicy(DQNPolicy):
             return super().make_q_net()
         net_args = self._update_features_extractor(self.net_args, features_extractor=None)
         return PriorQNetwork(**net_args, prior_temperature=self.prior_temperature, gpt_config=self.gpt_config,
-                             share_backbone=self.freeze_backbone).to(self.device)
+                             share_backbone=self.freeze_backbone, cost_threshold=self.cost_threshold,
+                             cost_gamma=self.cost_gamma).to(self.device)
 
     def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
         """Greedy actions, as SB3's, under ``torch.inference_mode`` (no autograd bookkeeping at all)."""
@@ -229,6 +256,9 @@ class GPTQPolicy(DQNPolicy):
             q_init_scale=self.q_init_scale,
             q_init_offset=self.q_init_offset,
             prior_temperature=self.prior_temperature,
+            cost_threshold=self.cost_threshold,
+            cost_gamma=self.cost_gamma,
+            cost_lr_scale=self.cost_lr_scale,
             torch_compile=self.torch_compile,
         )
         return data

@@ -7,6 +7,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -141,3 +142,70 @@ def test_a_loop_without_the_soft_target_is_warned_about(make_env, pretrained_che
 def test_n_step_returns_are_warned_about(make_env, pretrained_checkpoint: Path) -> None:
     with pytest.warns(UserWarning, match=r"n-step returns \(n = 3\) with prior_temperature.*once every 3 steps"):
         _model(make_env, pretrained_checkpoint, beta=0.3, freeze=True, n_steps=3)
+
+
+class _CrashOnAction(gym.Wrapper):
+    """The toy env where one action always ends the episode as a collision would: terminated, reward -10."""
+
+    CRASH = 2
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if int(action) == self.CRASH:
+            return obs, -10.0, True, False, info
+        return obs, reward, terminated, truncated, info
+
+
+def test_the_safety_critic_learns_which_action_crashes_and_the_policy_stops_taking_it(
+    make_env, pretrained_checkpoint: Path, random_observations, tmp_path: Path
+) -> None:
+    """C(s, a) rises toward 1 for the action that always ends in a collision and stays low for the others; acting
+    (greedy and sampled) then avoids it where the clone's prior chose it, and a saved model keeps the critic."""
+    policy_kwargs = gpt_policy_kwargs(pretrained_checkpoint, prior_temperature=0.3, freeze_backbone=True,
+                                      q_init_offset=0.5, cost_threshold=0.3)
+    model = DQfD("GPTQPolicy", _CrashOnAction(make_env(3)), policy_kwargs=policy_kwargs, margin_weight=0.0, seed=0,
+                 learning_rate=3e-3, **SMALL_DQN)
+    obs = torch.from_numpy(random_observations(np.random.default_rng(9), 300, history=3))
+    with torch.no_grad():
+        scores = model.q_net(obs)
+        cost_before = torch.sigmoid(model.q_net.q_log_prior_and_cost(obs)[2])
+    prior_crashes = scores.argmax(1) == _CrashOnAction.CRASH
+    assert prior_crashes.float().mean() > 0.1  # the clone takes that action often enough for the test to tell
+    assert torch.allclose(cost_before, torch.full_like(cost_before, 0.01))  # nothing is restricted at first
+    model.learn(2_500)
+    assert "train/cost_loss" in model.logger.name_to_value
+    with torch.no_grad():
+        cost = torch.sigmoid(model.q_net.q_log_prior_and_cost(obs)[2])
+    assert cost[:, _CrashOnAction.CRASH].min() > 0.3 and cost[:, _CrashOnAction.CRASH].mean() > 0.6  # over the bound
+    assert cost[:, :_CrashOnAction.CRASH].max() < 0.1
+    greedy, _ = model.predict(obs.numpy(), deterministic=True)
+    sampled, _ = model.predict(obs.numpy(), deterministic=False)
+    assert not np.any(greedy == _CrashOnAction.CRASH) and not np.any(sampled == _CrashOnAction.CRASH)
+    model.save(tmp_path / "m.zip")
+    loaded = DQN.load(tmp_path / "m.zip", device="cpu")
+    assert loaded.policy.cost_threshold == 0.3 and loaded.q_net.cost_head is not None
+    np.testing.assert_array_equal(loaded.predict(obs.numpy(), deterministic=True)[0], greedy)
+
+
+def test_where_every_action_is_over_the_bound_the_safety_critic_picks_the_least_risky(
+    make_env, pretrained_checkpoint: Path
+) -> None:
+    policy_kwargs = gpt_policy_kwargs(pretrained_checkpoint, prior_temperature=0.3, cost_threshold=0.2)
+    q_net = DQfD("GPTQPolicy", make_env(3), policy_kwargs=policy_kwargs, margin_weight=0.0, **SMALL_DQN).q_net
+    scores = torch.tensor([[3.0, 2.0, 1.0], [3.0, 2.0, 1.0], [3.0, 2.0, 1.0]])
+    probability = torch.tensor([[0.5, 0.1, 0.1], [0.9, 0.6, 0.3], [0.1, 0.1, 0.1]])
+    actions = q_net.greedy_actions(scores, torch.logit(probability))
+    assert actions.flatten().tolist() == [1, 2, 0]  # best allowed; none allowed: least risky; all allowed: best
+
+
+def test_bad_safety_critic_settings_are_refused(make_env, pretrained_checkpoint: Path) -> None:
+    for kwargs, message in [({"cost_threshold": 0.2}, "needs prior_temperature > 0"),
+                            ({"prior_temperature": 0.3, "cost_threshold": 1.0}, "probability in"),
+                            ({"prior_temperature": 0.3, "cost_gamma": 1.0}, "cost_gamma must be in"),
+                            ({"prior_temperature": 0.3, "cost_lr_scale": 0.0}, "cost_lr_scale must be")]:
+        with pytest.raises(ValueError, match=message):
+            DQfD("GPTQPolicy", make_env(3), policy_kwargs=gpt_policy_kwargs(pretrained_checkpoint, **kwargs),
+                 **SMALL_DQN)
+    with pytest.raises(ValueError, match="one-step transitions"):
+        DQfD("GPTQPolicy", make_env(3), policy_kwargs=gpt_policy_kwargs(
+            pretrained_checkpoint, prior_temperature=0.3, cost_threshold=0.2), n_steps=3, **SMALL_DQN)
