@@ -43,7 +43,11 @@ def export_onnx(policy: DQNPolicy, path: str | os.PathLike[str], *, opset_versio
     :param path: the ``.onnx`` file to write
     :param opset_version: ONNX opset (``scaled_dot_product_attention`` needs 14 or later)
     :return: the path written
+    :raises ValueError: for a policy with a safety critic (``cost_threshold``): the graph would not give its actions
     """
+    if getattr(policy.q_net, "cost_head", None) is not None:
+        raise ValueError("this policy acts through a safety critic (cost_threshold), which restricts the argmax of "
+                         "its Q-values; the ONNX graph would hold the Q-values alone and act otherwise: not exported")
     path = Path(path)
     module = _QValues(policy)
     dummy = th.zeros((2, *policy.observation_space.shape), dtype=th.float32, device=policy.device)

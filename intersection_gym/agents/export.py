@@ -313,7 +313,7 @@ def _policy_record(policy: Any, where: Path) -> dict[str, Any]:
     extra = {"optimizer_kwargs": params["optimizer_kwargs"]} if params.get("optimizer_kwargs") else {}
     if isinstance(policy, GPTQPolicy):
         keys = ("gpt_config", "backbone_lr_scale", "freeze_backbone", "q_init_scale", "q_init_offset",
-                "prior_temperature")
+                "prior_temperature", "cost_threshold", "cost_gamma", "cost_lr_scale")
         return {"class": "GPTQPolicy", "kwargs": json_safe({**{k: params[k] for k in keys}, **extra})}
     if type(policy) is DQNPolicy and params.get("features_extractor_class") is FlattenExtractor:
         return {"class": "MlpPolicy", "kwargs": json_safe({

@@ -209,3 +209,15 @@ def test_bad_safety_critic_settings_are_refused(make_env, pretrained_checkpoint:
     with pytest.raises(ValueError, match="one-step transitions"):
         DQfD("GPTQPolicy", make_env(3), policy_kwargs=gpt_policy_kwargs(
             pretrained_checkpoint, prior_temperature=0.3, cost_threshold=0.2), n_steps=3, **SMALL_DQN)
+
+
+def test_a_policy_with_a_safety_critic_is_not_exported_to_onnx(make_env, pretrained_checkpoint: Path,
+                                                                tmp_path: Path) -> None:
+    """Its actions are the restricted argmax, which a graph of the Q-values alone would not give."""
+    from sb3_gpt import export_onnx
+
+    policy_kwargs = gpt_policy_kwargs(pretrained_checkpoint, prior_temperature=0.3, cost_threshold=0.2)
+    model = DQfD("GPTQPolicy", make_env(3), policy_kwargs=policy_kwargs, margin_weight=0.0, **SMALL_DQN)
+    with pytest.raises(ValueError, match="safety critic"):
+        export_onnx(model.policy, tmp_path / "m.onnx")
+    assert not (tmp_path / "m.onnx").exists()
