@@ -86,7 +86,7 @@ def test_libsumo_error_mid_episode_names_env_backend_and_seeds(sumo_env, monkeyp
 def test_libsumo_error_during_reset_and_an_unseeded_episode(sumo_env, monkeypatch):
     sumo_env.reset(seed=SEED)
     monkeypatch.setattr(libsumo, "simulationStep",
-                        FailOnce(libsumo.simulationStep, libsumo.FatalTraCIError("connection lost"), at=5))
+                        FailOnce(libsumo.simulationStep, libsumo.FatalTraCIError("connection lost"), at=1))  # warm-up
     with pytest.raises(SimulatorError, match=rf"in reset\(\) of the episode of reset\(\) without a seed, unseeded "
                                              rf"reset no\. 1 after reset\(seed={SEED}\).*FatalTraCIError"):
         sumo_env.reset()
