@@ -164,7 +164,7 @@ def test_the_safety_critic_learns_which_action_crashes_and_the_policy_stops_taki
     policy_kwargs = gpt_policy_kwargs(pretrained_checkpoint, prior_temperature=0.3, freeze_backbone=True,
                                       q_init_offset=0.5, cost_threshold=0.3)
     model = DQfD("GPTQPolicy", _CrashOnAction(make_env(3)), policy_kwargs=policy_kwargs, margin_weight=0.0, seed=0,
-                 learning_rate=3e-3, **SMALL_DQN)
+                 learning_rate=5e-3, **SMALL_DQN)
     obs = torch.from_numpy(random_observations(np.random.default_rng(9), 300, history=3))
     with torch.no_grad():
         scores = model.q_net(obs)
@@ -172,11 +172,11 @@ def test_the_safety_critic_learns_which_action_crashes_and_the_policy_stops_taki
     prior_crashes = scores.argmax(1) == _CrashOnAction.CRASH
     assert prior_crashes.float().mean() > 0.1  # the clone takes that action often enough for the test to tell
     assert torch.allclose(cost_before, torch.full_like(cost_before, 0.01))  # nothing is restricted at first
-    model.learn(2_500)
+    model.learn(1_500)
     assert "train/cost_loss" in model.logger.name_to_value
     with torch.no_grad():
         cost = torch.sigmoid(model.q_net.q_log_prior_and_cost(obs)[2])
-    assert cost[:, _CrashOnAction.CRASH].min() > 0.3 and cost[:, _CrashOnAction.CRASH].mean() > 0.6  # over the bound
+    assert cost[:, _CrashOnAction.CRASH].min() > 0.5  # well over the bound of 0.3 in every state
     assert cost[:, :_CrashOnAction.CRASH].max() < 0.1
     greedy, _ = model.predict(obs.numpy(), deterministic=True)
     sampled, _ = model.predict(obs.numpy(), deterministic=False)
