@@ -121,7 +121,8 @@ class PriorQNetwork(QNetwork):
         :return: ``(scores with -inf at the actions whose C exceeds the threshold, (B,) bool: rows where no action
             is within it)``; in those rows every score is -inf and the action is the least ``C``'s
         """
-        assert self.cost_threshold is not None
+        if self.cost_threshold is None:
+            raise RuntimeError("this network has no safety critic (cost_threshold=None): nothing restricts acting")
         allowed = th.sigmoid(cost_logits) <= self.cost_threshold
         return scores.masked_fill(~allowed, float("-inf")), ~allowed.any(dim=1)
 
