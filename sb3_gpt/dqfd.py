@@ -164,9 +164,8 @@ class DQfD(DQN):
                 if safety:  # the soft value as below, and the safety critic's target from the same forward pass
                     next_q, next_log_prior, next_cost_logits = self.q_net_target.q_log_prior_and_cost(
                         replay_data.next_observations)
-                    beta = self.q_net_target.prior_temperature
-                    next_scores = next_q + beta * next_log_prior
-                    next_q_values = beta * th.logsumexp(next_scores / beta, dim=1, keepdim=True)
+                    next_scores = next_q + self.q_net_target.prior_temperature * next_log_prior
+                    next_q_values = self.q_net_target.soft_value_of(next_scores)
                     next_cost = th.sigmoid(next_cost_logits).gather(
                         1, self.q_net_target.greedy_actions(next_scores, next_cost_logits))
                     # a collision ends the episode with a negative reward; an arrival's is positive (its bonus)

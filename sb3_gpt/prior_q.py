@@ -136,8 +136,12 @@ class PriorQNetwork(QNetwork):
 
     def soft_value(self, obs: th.Tensor) -> th.Tensor:
         """:return: ``V(s) = beta * logsumexp(score / beta)``, ``(B, 1)``"""
+        return self.soft_value_of(self(obs))
+
+    def soft_value_of(self, scores: th.Tensor) -> th.Tensor:
+        """:return: ``beta * logsumexp(scores / beta)``, ``(B, 1)``, from scores already computed (``(B, A)``)"""
         beta = self.prior_temperature
-        return beta * th.logsumexp(self(obs) / beta, dim=1, keepdim=True)
+        return beta * th.logsumexp(scores / beta, dim=1, keepdim=True)
 
     def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
         """The mode of ``pi`` (deterministic), else a sample of it; with a safety critic, among the allowed

@@ -73,14 +73,15 @@ def test_the_deprecated_ego_control_sumo_gives_the_same_episode_as_simulator(bac
     assert_same_episode(*runs)
 
 
-_UNHELD_EPISODES = """
+_ROADS = ({}, {"initial_road": "populated", "warmup": 2.0})  # traffic overrides: the empty and the populated road
+_UNHELD_EPISODES = f"""
 import pickle, sys
 import gymnasium as gym
 from intersection_gym.backends import sumo_backend
 from tests.conftest import run_scripted
 sumo_backend._xml_parser_held = False  # as if the hold had been tried and not taken: SUMO's own load() cycle
 runs = []
-for traffic in ({}, {"initial_road": "populated", "warmup": 2.0}):
+for traffic in {_ROADS!r}:
     env = gym.make("UnsignalisedIntersection-v0", traffic=traffic)
     runs.append([run_scripted(env, seed) for seed in (0, 5)])
     env.close()
@@ -100,7 +101,7 @@ def test_holding_the_xml_parser_between_loads_changes_nothing_but_the_time(tmp_p
     assert result.returncode == 0, result.stderr
     with out.open("rb") as file:
         unheld = pickle.load(file)  # written by the child above, a file of this test
-    for traffic, episodes in zip(({}, {"initial_road": "populated", "warmup": 2.0}), unheld):
+    for traffic, episodes in zip(_ROADS, unheld):
         env = gym.make("UnsignalisedIntersection-v0", traffic=traffic)
         try:
             for seed, episode in zip((0, 5), episodes):
