@@ -15,6 +15,10 @@ Stages, each reused by a later run with the same ``--out`` unless ``--force``:
    ``transfer/<setting>/<method>.json``: trained agents under other env settings (highway-env, denser traffic).
 5. ``report/``: tables, CSV/JSON, figures and a clip, rebuilt from the artifacts above on every run.
 
+With ``run.workers >= 2`` the work that depends on nothing but the preset (the baselines' evaluations, the DQN runs
+of ``mlp``) starts at once in a low-priority process beside the stages (:mod:`.background`), which takes the cores
+that the one-process stages (demonstrations, pretraining) leave idle; the stages that would have done it wait for it.
+
 Every artifact is written under a temporary name and renamed when complete (:mod:`intersection_gym.atomic_files`),
 so an interrupted run leaves nothing that a later run trusts half-written. ``preset.json`` records the preset an
 output folder was made with; running a different preset into it is refused (use ``--force`` or a new ``--out``).
@@ -42,8 +46,15 @@ from intersection_gym.evaluation import make_decision_maker, method_config
 from intersection_gym.methods import EXPERT
 from intersection_gym.offline_rl import missing_d3rlpy
 from intersection_gym.parallel_evaluation import DecisionMakerSpec, EvaluationJob, evaluate_jobs
+from intersection_gym.reproduce.background import Background
 from intersection_gym.reproduce.preset import SPLITS, Preset, PresetError, with_defaults
-from intersection_gym.reproduce.training import checkpoint_datasets, history_length, pretrained_folder, run_name
+from intersection_gym.reproduce.training import (
+    checkpoint_datasets,
+    history_length,
+    needs_pretraining,
+    pretrained_folder,
+    run_name,
+)
 from intersection_gym.scenario_seeds import DAGGER_FIRST_SEED, DAGGER_NO_ATTENTION_OFFSET, SELECTION_SEEDS, first_seeds
 
 CLONED = {"bc": "gpt", "bc_no_attention": "gpt_no_attention"}  # cloned-policy method -> checkpoint folder
@@ -86,22 +97,54 @@ def reproduce(preset: Preset, out: Path | str, *, force: bool = False, progress:
         return result
 
     runs = [out / "runs" / run_name(v, s) / "result.json" for v in preset.train.variants for s in preset.run.seeds]
-    demos = timed("demos", (out / "demos").exists(), stage_demos, preset, out, force, progress)
-    timed("pretrain", all((out / folder).exists() for folder, _ in cloned_methods(preset).values()),
-          stage_pretrain_all, preset, out, demos, force, progress)
-    if preset.offline.algorithms:
-        done = offline_skipped(preset) is not None or all(offline_folder(out, a, s).exists()
-                                                          for a, s in offline_methods(preset).values())
-        timed("offline", done, stage_offline, preset, out, force, progress)
-    timed("train", all(p.is_file() for p in runs), stage_train, preset, out, force, progress)
-    if preset.evaluate.selection_episodes:
-        selections = [p.parent / "selection.json" for p in runs]
-        timed("select", all(p.is_file() for p in selections), stage_select, preset, out, force, progress)
     jobs_done = all(job_path(out, key).is_file() for key in runnable_jobs(preset, out))
-    timed("evaluate", jobs_done, stage_evaluate, preset, out, force, progress)
+    with Background(enabled=preset.run.workers >= 2) as background:
+        queue_background(preset, out, force, background)
+        demos = timed("demos", (out / "demos").exists(), stage_demos, preset, out, force, progress)
+        timed("pretrain", all((out / folder).exists() for folder, _ in cloned_methods(preset).values()),
+              stage_pretrain_all, preset, out, demos, force, progress)
+        if preset.offline.algorithms:
+            done = offline_skipped(preset) is not None or all(offline_folder(out, a, s).exists()
+                                                              for a, s in offline_methods(preset).values())
+            timed("offline", done, stage_offline, preset, out, force, progress)
+        timed("train", all(p.is_file() for p in runs), stage_train, preset, out, force, progress, background)
+        if preset.evaluate.selection_episodes:
+            selections = [p.parent / "selection.json" for p in runs]
+            timed("select", all(p.is_file() for p in selections), stage_select, preset, out, force, progress)
+        timed("evaluate", jobs_done, stage_evaluate, preset, out, force, progress, background)
+        done_there = background.summary()
+    if done_there["items"]:  # its span: it overlaps the stages' times, which include waiting for it
+        timings["background"] = done_there["seconds"]
+        write_json(out / "timings.json", timings)
     from intersection_gym.reproduce.report import write_report
 
     return timed("report", False, write_report, preset, out, command)
+
+
+def queue_background(preset: Preset, out: Path, force: bool, background: Background) -> None:
+    """Give ``background`` (when enabled) what depends on nothing but the preset and is not done yet (all of it with
+    ``force``): first the DQN runs of variants that start from no pretrained network (:func:`needs_pretraining`),
+    then the baselines' evaluation jobs. :func:`stage_train` and :func:`stage_evaluate` leave these to it."""
+    if not background.enabled:
+        return
+    runs_dir = out / "runs"
+    runs_dir.mkdir(exist_ok=True)
+    from intersection_gym.reproduce.training import train_run
+
+    for seed in preset.run.seeds:
+        for variant in preset.train.variants:
+            if needs_pretraining(variant):
+                continue
+            name = run_name(variant, seed)
+            if force:
+                for folder in (runs_dir / name, runs_dir / f".{name}.partial"):
+                    shutil.rmtree(folder, ignore_errors=True)
+            if not (runs_dir / name / "result.json").is_file():
+                background.start(("run", variant, seed), train_run, preset, runs_dir, out / pretrained_folder(variant),
+                                 variant, seed)
+    for key, job in runnable_jobs(preset, out).items():
+        if job.spec.kind == "baseline" and (force or not job_path(out, key).is_file()):
+            background.start(key, evaluate_and_save, out, key, job)
 
 
 def stage_demos(preset: Preset, out: Path, force: bool, progress: bool) -> Path:
@@ -347,18 +390,24 @@ def _check_offline_policy(preset: Preset, folder: Path) -> None:
                           "to redo every stage")
 
 
-def stage_train(preset: Preset, out: Path, force: bool, progress: bool) -> list[dict]:
-    """Every (variant, seed) DQN run, ``run.workers`` at a time, each in its own process."""
+def stage_train(preset: Preset, out: Path, force: bool, progress: bool,
+                background: Background | None = None) -> list[dict]:
+    """Every (variant, seed) DQN run, ``run.workers`` at a time, each in its own process; then waits for the runs
+    that ``background`` claims (:func:`queue_background`)."""
     from intersection_gym.reproduce.training import train_run
 
     runs_dir = out / "runs"
     runs_dir.mkdir(exist_ok=True)
     todo = [(variant, seed) for seed in preset.run.seeds for variant in preset.train.variants]
+    if background is not None:  # the background's runs, and (with force) their removal, are its own
+        todo_here = [(v, s) for v, s in todo if not background.claims(("run", v, s))]
+    else:
+        todo_here = todo
     if force:
-        for variant, seed in todo:
+        for variant, seed in todo_here:
             for folder in (runs_dir / run_name(variant, seed), runs_dir / f".{run_name(variant, seed)}.partial"):
                 shutil.rmtree(folder, ignore_errors=True)
-    pending = [(v, s) for v, s in todo if not (runs_dir / run_name(v, s) / "result.json").is_file()]
+    pending = [(v, s) for v, s in todo_here if not (runs_dir / run_name(v, s) / "result.json").is_file()]
     if pending:
         context = multiprocessing.get_context("spawn")
         manager = context.Manager()
@@ -378,6 +427,8 @@ def stage_train(preset: Preset, out: Path, force: bool, progress: bool) -> list[
         finally:
             bar.close()
             manager.shutdown()
+    if background is not None:
+        background.wait(("run", v, s) for v, s in todo)
     return [json.loads((runs_dir / run_name(v, s) / "result.json").read_text()) for v, s in todo]
 
 
@@ -500,26 +551,37 @@ def job_path(out: Path, key: tuple[str, ...]) -> Path:
     return out.joinpath(*key[:-1], f"{key[-1]}.json")
 
 
-def stage_evaluate(preset: Preset, out: Path, force: bool, progress: bool) -> None:
+def stage_evaluate(preset: Preset, out: Path, force: bool, progress: bool,
+                   background: Background | None = None) -> None:
     """Every evaluation job not yet saved (every one with ``force``), spread over ``run.workers`` processes; each job
-    saved when complete. Without d3rlpy no offline-RL job runs: those saved before are kept, with ``force`` too."""
+    saved when complete; then waits for the jobs that ``background`` claims (:func:`queue_background`). Without
+    d3rlpy no offline-RL job runs: those saved before are kept, with ``force`` too."""
     jobs = runnable_jobs(preset, out)
     cannot_run = set(offline_methods(preset)) if offline_skipped(preset) is not None else set()
-    run_jobs(preset, out, {k: j for k, j in jobs.items()
-                           if k[-1] not in cannot_run and (force or not job_path(out, k).is_file())}, progress)
+    claimed = {k for k in jobs if background is not None and background.claims(k)}
+    run_jobs(preset, out, {k: j for k, j in jobs.items() if k not in claimed and k[-1] not in cannot_run
+                           and (force or not job_path(out, k).is_file())}, progress)
+    if background is not None:
+        background.wait(jobs)
 
 
 def run_jobs(preset: Preset, out: Path, jobs: Mapping[tuple[str, ...], EvaluationJob], progress: bool,
              desc: str = "evaluate") -> None:
-    """Evaluate ``jobs`` over ``run.workers`` processes, saving each at :func:`job_path` as soon as it is complete
-    (its records, with the spec and env config it was run with)."""
-    def save(key: tuple[str, ...], records: list[dict]) -> None:
-        write_json(job_path(out, key), {"method": key[-1], "group": key[0], "split_or_setting": key[1],
-                                        "spec": jobs[key].spec.__dict__, "config": jobs[key].config,
-                                        "records": records})
-
+    """Evaluate ``jobs`` over ``run.workers`` processes, saving each (:func:`save_job`) as soon as it is complete."""
     if jobs:
-        evaluate_jobs(jobs, workers=preset.run.workers, progress=progress, on_done=save, desc=desc)
+        evaluate_jobs(jobs, workers=preset.run.workers, progress=progress, desc=desc,
+                      on_done=lambda key, records: save_job(out, key, jobs[key], records))
+
+
+def save_job(out: Path, key: tuple[str, ...], job: EvaluationJob, records: list[dict]) -> None:
+    """Save an evaluation job's records at :func:`job_path`, with the spec and env config it was run with."""
+    write_json(job_path(out, key), {"method": key[-1], "group": key[0], "split_or_setting": key[1],
+                                    "spec": job.spec.__dict__, "config": job.config, "records": records})
+
+
+def evaluate_and_save(out: Path, key: tuple[str, ...], job: EvaluationJob) -> None:
+    """Run one job in this process and save it (the background's evaluation item)."""
+    save_job(out, key, job, evaluate_jobs({key: job}, workers=1, progress=False)[key])
 
 
 def load_job(out: Path, key: tuple[str, ...]) -> list[dict]:

@@ -76,6 +76,11 @@ def pretrained_folder(variant: str) -> str:
     return f"gpt_k{variant.removeprefix(SHORT_CONTEXT_PREFIX)}" if variant.startswith(SHORT_CONTEXT_PREFIX) else "gpt"
 
 
+def needs_pretraining(variant: str) -> bool:
+    """Whether a variant's run reads the pretrained GPT (:func:`pretrained_folder`): every one but ``mlp``."""
+    return variant != "mlp"
+
+
 def train_run(preset: Preset, runs_dir: Path, checkpoint: Path, variant: str, seed: int,
               progress: Any = None) -> dict:
     """Train (or finish training) one run; return its ``result.json`` content.

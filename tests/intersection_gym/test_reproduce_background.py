@@ -1,0 +1,110 @@
+"""The reproduction's background process (intersection_gym/reproduce/background.py): items run there, at lower
+priority, in order, with their errors raised where the stage waits; the pipeline hands it the work that waits for
+nothing and the stages do not do that work again."""
+
+from __future__ import annotations
+
+import json
+import os
+from concurrent.futures import Future
+from pathlib import Path
+
+import pytest
+
+from intersection_gym.reproduce import load_preset, pipeline, reproduce
+from intersection_gym.reproduce.background import NICENESS, Background
+from tests.intersection_gym.conftest import copy_pretraining_stages
+
+
+def write_niceness_and_pid(path: Path) -> None:
+    """A background item: records the process it ran in and that process's niceness."""
+    path.write_text(json.dumps({"pid": os.getpid(), "nice": os.nice(0)}))
+
+
+def test_items_run_in_order_in_another_process_at_lower_priority_and_raise_where_waited_for(tmp_path):
+    with Background() as background:
+        for name in ("a", "b"):
+            background.start(name, write_niceness_and_pid, tmp_path / name)
+        background.start("bad", int, "not a number")
+        assert background.claims("a") and background.claims("bad") and not background.claims("c")
+        with pytest.raises(ValueError, match="already queued"):
+            background.start("a", write_niceness_and_pid, tmp_path / "again")
+        background.wait(["a", "b", "c"])  # "c" was never queued: nothing to wait for
+        with pytest.raises(ValueError, match="invalid literal"):
+            background.wait(["bad"])
+        assert background.summary()["items"] == 3
+    first, second = (json.loads((tmp_path / name).read_text()) for name in ("a", "b"))
+    assert first["pid"] == second["pid"] != os.getpid()  # one worker process, not this one
+    assert first["nice"] == min(os.nice(0) + NICENESS, 19)  # (19: the lowest priority there is)
+    assert not (tmp_path / "again").exists()
+
+
+def test_a_disabled_background_claims_nothing_and_takes_nothing():
+    background = Background(enabled=False)
+    assert not background.enabled and not background.claims("anything")
+    with pytest.raises(RuntimeError, match="disabled"):
+        background.start("a", print)
+    background.wait(["a"])
+    assert background.summary() == {"items": 0, "seconds": 0.0}
+
+
+class DeferredBackground(Background):
+    """Always enabled; runs each item here, and only when a stage waits for it: so a stage that did an item itself
+    (it found no artifact) is caught, since the item's artifact is then there before the item runs."""
+
+    def __init__(self, out: Path) -> None:
+        super().__init__(enabled=False)
+        self.out = out
+        self.started: list = []
+        self.done_before_it_ran: list = []
+        self._pending: dict = {}
+
+    @property
+    def enabled(self) -> bool:
+        return True
+
+    def start(self, key, function, *args) -> None:
+        self._pending[key] = (function, args)
+        self._items[key] = Future()
+        self.started.append(key)
+
+    def wait(self, keys) -> None:
+        for key in keys:
+            if key in self._pending:
+                function, args = self._pending.pop(key)
+                artifact = (self.out / "runs" / f"{key[1]}_seed{key[2]}" / "result.json" if key[0] == "run"
+                            else pipeline.job_path(self.out, key))
+                if artifact.exists():
+                    self.done_before_it_ran.append(key)
+                function(*args)
+                self._items[key].set_result(None)
+                self._finished[key] = 0.0
+
+
+def test_the_background_gets_the_work_that_waits_for_nothing_and_the_stages_do_not_do_it(quick_run, tmp_path,
+                                                                                         monkeypatch):
+    out = tmp_path / "background"
+    copy_pretraining_stages(quick_run, out)
+    overrides = ["train.variants=['drl_gpt', 'mlp']", "train.steps=400", "train.eval_every=200",
+                 "train.checkpoint_every=200", "train.eval_episodes=1", "evaluate.episodes=1",
+                 "evaluate.baselines=['rbs', 'expert']", "transfer.episodes=0", "run.workers=1"]
+    background = DeferredBackground(out)
+    monkeypatch.setattr(pipeline, "Background", lambda enabled: background)
+    saved: list[tuple] = []
+    save_job = pipeline.save_job
+    monkeypatch.setattr(pipeline, "save_job", lambda out, key, job, records: saved.append(key) or
+                        save_job(out, key, job, records))
+    reproduce(load_preset("quick", overrides), out, progress=False)
+    baseline_jobs = {("eval", split, method) for split in ("trs", "tes") for method in ("rbs", "expert")}
+    assert set(background.started) == {("run", "mlp", 0), *baseline_jobs}
+    assert background.started[0] == ("run", "mlp", 0)  # the long items first
+    assert background.done_before_it_ran == [] and not background._pending  # the stages left them all to it
+    assert sorted(saved) == sorted(set(saved))  # every evaluation saved once ...
+    assert set(saved) == set(pipeline.runnable_jobs(load_preset("quick", overrides), out))  # ... and every one
+    assert (out / "runs" / "mlp_seed0" / "result.json").is_file()
+    assert json.loads((out / "timings.json").read_text())["background"] == 0.0
+
+
+def test_the_quick_preset_used_a_background_process(quick_run):
+    """quick_run ran at the preset's run.workers = 2: the background evaluated its baselines and trained its MLP."""
+    assert json.loads((quick_run / "timings.json").read_text())["background"] > 0.0
