@@ -111,6 +111,20 @@ def time_to_cover(distance: np.ndarray, speed: np.ndarray, accel: float, v_max: 
     return np.where(distance <= d_cap, t_short, t_cap + (distance - d_cap) / v_max)
 
 
+def _graph(src: np.ndarray, dst: np.ndarray, weight: np.ndarray, n_nodes: int) -> csr_matrix:
+    """The graph of the edges ``src -> dst`` as a CSR matrix: of parallel edges the cheapest (``csr_matrix`` would
+    add them up), each row's columns in increasing order, every weight at least 1e-6 (Dijkstra's search needs
+    positive ones). Built directly in CSR form: one sort of one key instead of COO -> CSR."""
+    key = src * n_nodes + dst
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    data = np.maximum(np.minimum.reduceat(weight[order], starts), 1e-6)
+    rows, columns = np.divmod(key[starts], n_nodes)
+    indptr = np.r_[0, np.cumsum(np.bincount(rows, minlength=n_nodes))]
+    return csr_matrix((data, columns, indptr), shape=(n_nodes, n_nodes))
+
+
 class DijkstraPolicy(DecisionMaker):
     """The Dijkstra speed planner. See the module docstring for the graph, the costs and the thresholds.
 
@@ -134,6 +148,11 @@ class DijkstraPolicy(DecisionMaker):
                 gap = path.s[i + 1] - path.s[i]
                 profile[i] = min(profile[i], math.sqrt(profile[i + 1] ** 2 + 2.0 * TURN_DECEL * gap))
             self._limit_profile[key] = profile
+        # A node on the merging grid has speed (cell) * V_STEP: its successors' (distance, speed), once per policy.
+        self._v_cells = int(self.v_max / V_STEP) + 2
+        self._grid_ds, self._grid_v1 = advance_grid(np.arange(self._v_cells) * V_STEP, self.accelerations,
+                                                    self.dt, self.v_max)
+        self._brake_cost = np.where(self.accelerations < 0.0, BRAKE_COST, 0.0)[None, :]
         self.last_plan: dict | None = None
 
     # -- planning -------------------------------------------------------------------------------------------------
@@ -167,22 +186,24 @@ class DijkstraPolicy(DecisionMaker):
         leader_gap, leader_speed = scene.leader_gap, scene.leader_speed
 
         # Layered graph: node 0 is the current state, then one layer per decision period; the sink comes last.
-        n_a = len(accels)
         layer_s, layer_v = np.zeros(1), np.array([scene.ego_speed])
         layer_flag = np.array([not need_stop])
-        layer_ids = np.zeros(1, dtype=np.int64)
-        v_cells = int(self.v_max / V_STEP) + 2
-        next_id = 1
-        src, dst, weight, act, goal_src, goal_w = [], [], [], [], [], []
-        first_cost = None
+        layer_vcell = None  # the nodes' speed cells: after the root's layer every node is on the merging grid
+        v_cells = self._v_cells
+        layer_first, next_id = 0, 1  # the layer's nodes are numbered layer_first, layer_first + 1, ...
+        src, dst, weight, goal_src, goal_w = [], [], [], [], []
+        first_cost = root_dst = root_w = None
         for k in range(self.horizon):
             t0, t1 = k * dt, (k + 1) * dt
-            ds, v1 = advance_grid(layer_v, accels, dt, self.v_max)  # (n, A)
+            if layer_vcell is None:
+                ds, v1 = advance_grid(layer_v, accels, dt, self.v_max)  # (n, A)
+            else:  # the same numbers, looked up: a grid node's successors depend on its speed cell alone
+                ds, v1 = self._grid_ds[layer_vcell], self._grid_v1[layer_vcell]
             s0 = layer_s[:, None]
             s1 = s0 + ds
             flag = layer_flag[:, None] | ((v1 < STOPPED_SPEED) & (line - s1 < STOP_LINE_REACH) & (line - s1 > 0.0))
             ok = layer_flag[:, None] | (s1 <= line)  # no crossing the all-way stop line before having stopped
-            cost = dt + np.where(accels < 0.0, BRAKE_COST, 0.0)[None, :] + SPEED_COST * np.maximum(
+            cost = dt + self._brake_cost + SPEED_COST * np.maximum(
                 v1 - np.interp(scene.ego_s + s1, limit_s, limit_v) - 0.3, 0.0)
             box = (s1 > box_start) & (s1 < box_clear)
             crawl = box & (s1 > box_start + 1.0) & (v1 < BOX_CRAWL_SPEED)
@@ -201,29 +222,31 @@ class DijkstraPolicy(DecisionMaker):
                 cost = cost + np.where(gap <= 0.0, COLLISION_COST, FOLLOW_COST * short * (v1 > 0.0))
             if k == 0:
                 first_cost = cost[0] + np.where(ok[0], 0.0, COLLISION_COST) - 1e-3 * s1[0]  # ties: go further
-            from_ids = np.broadcast_to(layer_ids[:, None], s1.shape)
             reached = ok & (s1 >= goal)
-            goal_src.append(from_ids[reached])
-            # An edge that reaches the goal costs only the part of the period it takes to get there.
-            fraction = np.clip((goal - s0) / np.maximum(s1 - s0, 1e-6), 0.0, 1.0)
-            goal_w.append((cost - dt * (1.0 - fraction))[reached])
+            if reached.any():  # an edge that reaches the goal costs only the part of the period it takes to get there
+                fraction = np.clip((goal - s0) / np.maximum(s1 - s0, 1e-6), 0.0, 1.0)
+                goal_src.append(layer_first + np.nonzero(reached)[0])
+                goal_w.append((cost - dt * (1.0 - fraction))[reached])
             keep = ok & ~reached
             if not keep.any():  # every successor reached the goal: this layer ends the graph
                 break
-            # Merge successors on the grid: one integer per cell (s index, v index, stopped flag).
+            # Merge successors on the grid: one integer per cell (s index, v index, stopped flag), numbered in order
+            # (np.unique's numbering, by counting).
             cells = (np.round(s1[keep] / S_STEP).astype(np.int64) * v_cells
                      + np.round(v1[keep] / V_STEP).astype(np.int64)) * 2 + flag[keep]
-            unique, inverse = np.unique(cells, return_inverse=True)
-            ids = np.arange(next_id, next_id + len(unique))
-            next_id += len(unique)
-            src.append(from_ids[keep])
-            dst.append(ids[inverse.reshape(-1)])
+            unique = np.flatnonzero(np.bincount(cells))
+            ids = np.empty(unique[-1] + 1, dtype=np.int64)
+            ids[unique] = np.arange(next_id, next_id + len(unique))
+            src.append(layer_first + np.nonzero(keep)[0])
+            dst.append(ids[cells])
             weight.append(cost[keep])
-            act.append(np.broadcast_to(np.arange(n_a)[None, :], s1.shape)[keep])
+            if k == 0:  # the root's edges, in action order: the plan's first action is one of them
+                root_dst, root_w = dst[0], weight[0]
+            layer_first, next_id = next_id, next_id + len(unique)
             layer_flag = (unique % 2).astype(bool)
-            layer_v = (unique // 2 % v_cells) * V_STEP
+            layer_vcell = unique // 2 % v_cells
+            layer_v = layer_vcell * V_STEP
             layer_s = (unique // 2 // v_cells) * S_STEP
-            layer_ids = ids
         # The last layer's nodes join the sink at an estimate of the time still needed to the goal.
         sink = next_id
         to_go = time_to_cover(goal - layer_s, layer_v, GO_ACCEL, self.v_max)
@@ -243,27 +266,22 @@ class DijkstraPolicy(DecisionMaker):
         # A plan that ends the horizon still inside the box has not crossed it but waits in somebody's path.
         to_go += np.where((layer_s >= box_start) & (layer_s < box_clear), STUCK_IN_BOX_COST, 0.0)
         n_goal = sum(len(g) for g in goal_src)
-        src_all = np.concatenate([*src, *goal_src, layer_ids])
-        dst_all = np.concatenate([*dst, np.full(n_goal + len(layer_ids), sink)])
+        src_all = np.concatenate([*src, *goal_src, layer_first + np.arange(len(layer_s))])
+        dst_all = np.concatenate([*dst, np.full(n_goal + len(layer_s), sink)])
         w_all = np.concatenate([*weight, *goal_w, np.minimum(to_go, 1e3)])
-        act_all = np.concatenate([*act, np.full(n_goal + len(layer_ids), -1)])
-        # Keep the cheapest of parallel edges (csr_matrix would add them up).
-        order = np.lexsort((w_all, dst_all, src_all))
-        src_all, dst_all, w_all, act_all = src_all[order], dst_all[order], w_all[order], act_all[order]
-        first = np.ones(len(src_all), dtype=bool)
-        first[1:] = (src_all[1:] != src_all[:-1]) | (dst_all[1:] != dst_all[:-1])
-        src_all, dst_all, w_all, act_all = src_all[first], dst_all[first], w_all[first], act_all[first]
-        graph = csr_matrix((np.maximum(w_all, 1e-6), (src_all, dst_all)), shape=(sink + 1, sink + 1))
+        graph = _graph(src_all, dst_all, w_all, sink + 1)
         dist, pred = dijkstra(graph, directed=True, indices=0, return_predecessors=True)
         # Walk back from the sink to the node after the root: the root's edge to it is the first action.
         route = [sink]
         while pred[route[-1]] > 0:
             route.append(int(pred[route[-1]]))
         node = route[-1]
-        root_edge = np.flatnonzero((src_all == 0) & (dst_all == node))
-        action = int(act_all[root_edge[0]]) if len(root_edge) else -1
-        if action < 0:  # the cheapest path goes from the root straight to the goal: its cheapest first step
+        if node == sink or root_dst is None:
+            # the cheapest path goes from the root straight to the goal: its cheapest first step
             action = int(np.argmin(first_cost))
+        else:  # the cheapest of the root's edges to that node (the first such action where several are)
+            to_node = np.flatnonzero(root_dst == node)
+            action = int(to_node[np.argmin(root_w[to_node])])
         return {"action": action, "cost": float(dist[sink]), "nodes": sink + 1, "steps": len(route)}
 
     def _risk_terms(self, scene: Scene, conflict: Conflict, memory: EpisodeMemory):
