@@ -3,6 +3,8 @@
     python benchmarks/validation_study.py train NAME VARIANT SEED [section.key=value ...] [--preset P] [--gpt DIR]
                                                 [--demos-in-replay DIR] [--hard-seeds FILE --hard-fraction 0.5]
     python benchmarks/validation_study.py clone DEMONSTRATOR OUT [section.key=value ...] [--episodes 1000] [--epochs 6]
+                                                [--preset P] [--val-episodes 200]
+    python benchmarks/validation_study.py select RUN_FOLDER CLONE [--preset P] [--methods NAME ...] [--episodes 500]
     python benchmarks/validation_study.py refit GPT_CHECKPOINT OUT [--epochs 100] [--d-model 64] [--rollouts 0]
                                                 [--rollout-seed 101500] [--keep all|hard] [--action-weights 1,1,1]
     python benchmarks/validation_study.py prior GPT_CHECKPOINT [GPT_CHECKPOINT ...] [--episodes 200]
@@ -20,10 +22,16 @@ one per line) draws that fraction of the training episodes from those seeds (e.g
 ``refit`` prints them), the rest from all of TRS as usual. ``--gpt`` names the pretrained checkpoint
 (default ``runs/paper/gpt``). Output: ``runs/validation_study/NAME``.
 
-``clone``: demonstrations from ``rbs`` (the rule-based baseline, acting through the agent's actions) or ``expert``
-(SUMO's driver; ``env.*`` overrides go to its env, e.g. ``env.ego.max_decel=3.0``) on TRS seeds, behaviour cloning
-of the GPT (plus DAgger with ``pretrain.dagger_rounds=N``) by the reproduction's own stages, and the cloned
-policy's outcomes on 200 validation seeds. Demonstrations already in ``OUT/demos`` are reused.
+``clone``: demonstrations from ``rbs`` (the rule-based baseline, acting through the agent's actions), another
+baseline, or ``expert`` (SUMO's driver; ``env.*`` overrides go to its env, e.g. ``env.ego.max_decel=3.0``) on TRS
+seeds, behaviour cloning of the GPT (plus DAgger with ``pretrain.dagger_rounds=N``) by the reproduction's own stages
+on ``--preset``'s settings (default ``paper``; ``--episodes`` and ``--epochs`` replace its values), and the cloned
+policy's outcomes on ``--val-episodes`` validation seeds. Demonstrations already in ``OUT/demos`` are reused.
+
+``select``: a ``train`` run's selection candidates, the clone it started from and ``--methods`` (baselines) on the
+first ``--episodes`` selection seeds (SELECTION_SEEDS, as the reproduction's model selection), with 95% intervals,
+and each policy against the clone paired on the same episodes. The outcomes are saved in
+``RUN_FOLDER/selection_outcomes.json``.
 
 ``refit``: behaviour cloning of a new GPT (the checkpoint's architecture, ``--d-model`` wide) on the data the
 checkpoint was cloned on (its demonstrations' training split plus its DAgger episodes), for other training lengths
@@ -132,8 +140,8 @@ def clone(args: argparse.Namespace) -> None:
     # validated like --set; the reproduction's own stages: demonstrations, then cloning (and DAgger rounds if asked)
     # SUMO's driver can only label its own episodes: no DAgger rounds for it unless an override asks (and is refused)
     no_dagger = ["pretrain.dagger_rounds=0"] if args.demonstrator == "expert" else []
-    preset = load_preset("paper", [f"demos.demonstrator='{args.demonstrator}'", f"demos.episodes={args.episodes}",
-                                   f"pretrain.epochs={args.epochs}", *no_dagger, *args.overrides])
+    preset = load_preset(args.preset, [f"demos.demonstrator='{args.demonstrator}'", f"demos.episodes={args.episodes}",
+                                       f"pretrain.epochs={args.epochs}", *no_dagger, *args.overrides])
     out = Path(args.out).absolute()  # the checkpoint records the demonstrations' path for DQfD fine-tuning
     out.mkdir(parents=True, exist_ok=True)
     demos = stage_demos(preset, out, force=False, progress=False)
@@ -142,12 +150,58 @@ def clone(args: argparse.Namespace) -> None:
     history = info["metadata"]["history"]
     for r in info["metadata"].get("dagger_rounds", []):
         print(f"DAgger round {r['round']}: the clone rolled out on TRS seeds {r['seeds']}: {r['outcomes']}")
-    records = evaluate_decision_maker(ClonedPolicy(model), None,
-                                      range(VALIDATION_SEEDS.start, VALIDATION_SEEDS.start + 200), progress=False)
+    config = preset.env_config(observation={"history_length": preset.pretrain.context_length})
+    records = evaluate_decision_maker(ClonedPolicy(model), config,
+                                      range(VALIDATION_SEEDS.start, VALIDATION_SEEDS.start + args.val_episodes),
+                                      progress=False)
     outcomes = collections.Counter((r["route"], r["outcome"]) for r in records)
     success = np.mean([r["outcome"] == "success" for r in records])
+    collisions = np.mean([r["outcome"] == "collision" for r in records])
     print(f"clone of {args.demonstrator}: validation accuracy {history[-1]['val_accuracy']:.3f}; "
-          f"validation success {success:.3f}; by route {sorted(outcomes.items())}")
+          f"validation success {success:.3f}, collisions {collisions:.3f} ({len(records)} episodes); "
+          f"by route {sorted(outcomes.items())}")
+
+
+def select(args: argparse.Namespace) -> None:
+    import json
+
+    from intersection_gym.evaluation import method_config, rate_interval
+    from intersection_gym.parallel_evaluation import DecisionMakerSpec, EvaluationJob, evaluate_jobs
+    from intersection_gym.reproduce.preset import load_preset
+    from intersection_gym.reproduce.training import history_length
+    from intersection_gym.scenario_seeds import SELECTION_SEEDS
+
+    preset = load_preset(args.preset)
+    run = Path(args.run)
+    result = json.loads((run / "result.json").read_text())
+    seeds = tuple(range(SELECTION_SEEDS.start, SELECTION_SEEDS.start + args.episodes))
+    agent = preset.env_config(observation={"history_length": history_length(preset, result["variant"])}).to_dict()
+    jobs = {f"step{step}": EvaluationJob(DecisionMakerSpec("dqn", path=str(run / f"model_step{step}.zip")), agent,
+                                         seeds) for step in result["selection_candidates"]}
+    jobs["clone"] = EvaluationJob(DecisionMakerSpec("cloned", path=str(Path(args.clone).absolute())), agent, seeds)
+    for name in args.methods:
+        jobs[name] = EvaluationJob(DecisionMakerSpec("baseline", name=name),
+                                   method_config(name, preset.env_config()).to_dict(), seeds)
+    outcomes = {name: [r["outcome"] for r in records]
+                for name, records in evaluate_jobs(jobs, workers=2, progress=False).items()}
+
+    def paired(a: list[str], b: list[str], outcome: str) -> str:
+        d = np.array([(x == outcome) - (y == outcome) for x, y in zip(a, b)], dtype=float)
+        half = 1.96 * d.std(ddof=1) / np.sqrt(len(d))
+        return f"{100 * d.mean():+.1f} [{100 * (d.mean() - half):+.1f}, {100 * (d.mean() + half):+.1f}]"
+
+    print(f"{args.episodes} selection episodes (seeds {seeds[0]}..{seeds[-1]})")
+    for name, got in outcomes.items():
+        n = len(got)
+        rates = {k: (sum(o == k for o in got), rate_interval(sum(o == k for o in got), n))
+                 for k in ("success", "collision", "timeout")}
+        line = "; ".join(f"{k} {100 * c / n:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]"
+                         for k, (c, (lo, hi)) in rates.items())
+        clone = outcomes["clone"]
+        against = "" if name == "clone" else (f"; vs the clone, paired: success {paired(got, clone, 'success')}, "
+                                              f"collisions {paired(got, clone, 'collision')}")
+        print(f"{name}: {line}{against}")
+    (run / "selection_outcomes.json").write_text(json.dumps({"seeds": [seeds[0], seeds[-1]], **outcomes}))
 
 
 def refit(args: argparse.Namespace) -> None:
@@ -363,6 +417,14 @@ def main() -> None:
     p.add_argument("overrides", nargs="*")
     p.add_argument("--episodes", type=int, default=1000)
     p.add_argument("--epochs", type=int, default=6)
+    p.add_argument("--preset", default="paper", help="a shipped preset's name or a .toml file (default paper)")
+    p.add_argument("--val-episodes", type=int, default=200)
+    p = commands.add_parser("select")
+    p.add_argument("run")
+    p.add_argument("clone")
+    p.add_argument("--preset", default="paper")
+    p.add_argument("--methods", nargs="*", default=[], choices=NAMES)
+    p.add_argument("--episodes", type=int, default=500)
     p = commands.add_parser("refit")
     p.add_argument("checkpoint")
     p.add_argument("out")
@@ -385,7 +447,7 @@ def main() -> None:
     p = commands.add_parser("commit")
     p.add_argument("offsets", nargs="+", type=int)
     args = parser.parse_args()
-    {"train": train, "clone": clone, "refit": refit, "prior": prior, "baseline": baseline,
+    {"train": train, "clone": clone, "select": select, "refit": refit, "prior": prior, "baseline": baseline,
      "collisions": collisions, "commit": commit}[args.command](args)
 
 

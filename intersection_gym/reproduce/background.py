@@ -5,7 +5,9 @@ the pretraining (one process, two with the vehicle-attention ablation, whose sec
 depends on nothing but the preset: the baselines' evaluations, the DQN runs of variants that start from no
 pretrained network. :class:`Background` runs such work in a process of its own from the start, under ``nice``
 (:data:`NICENESS`), so the stages keep the cores they use and it takes what they leave idle. The stage that would
-have done an item leaves it alone and waits for it instead (:meth:`Background.wait`).
+have done an item first takes back what the background has not started (:meth:`Background.take_back`: it spreads
+those over its own worker processes, where one low-priority process would finish them alone while the other cores
+idle), then leaves the rest alone and waits for it (:meth:`Background.wait`).
 
 What the items produce does not depend on where they run: an evaluation episode depends only on its seed and the
 decision-maker, a DQN run only on its preset and seed (the reports are the same at ``run.workers = 1`` and ``2``).
@@ -63,6 +65,15 @@ class Background:
         future = self._pool.submit(function, *args)
         future.add_done_callback(lambda _: self._finished.setdefault(key, time.perf_counter() - self._started))
         self._items[key] = future
+
+    def take_back(self, keys: Iterable[Hashable]) -> list[Hashable]:
+        """Cancel those of ``keys`` that have not started; return them: they are no longer claimed. (The executor
+        hands the worker one item ahead of the running one; that one is not taken back.)"""
+        taken = [key for key in keys if key in self._items and self._items[key].cancel()]
+        for key in taken:
+            del self._items[key]
+            self._finished.pop(key, None)  # (the done callback ran at the cancel)
+        return taken
 
     def claims(self, key: Hashable) -> bool:
         """Whether ``key`` is the background's to do (queued, running or done): the stage must not do it too."""

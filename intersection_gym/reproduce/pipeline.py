@@ -392,14 +392,15 @@ def _check_offline_policy(preset: Preset, folder: Path) -> None:
 
 def stage_train(preset: Preset, out: Path, force: bool, progress: bool,
                 background: Background | None = None) -> list[dict]:
-    """Every (variant, seed) DQN run, ``run.workers`` at a time, each in its own process; then waits for the runs
-    that ``background`` claims (:func:`queue_background`)."""
+    """Every (variant, seed) DQN run, ``run.workers`` at a time, each in its own process, with those that
+    ``background`` (:func:`queue_background`) has not started; then waits for the ones it has."""
     from intersection_gym.reproduce.training import train_run
 
     runs_dir = out / "runs"
     runs_dir.mkdir(exist_ok=True)
     todo = [(variant, seed) for seed in preset.run.seeds for variant in preset.train.variants]
     if background is not None:  # the background's runs, and (with force) their removal, are its own
+        background.take_back(("run", v, s) for v, s in todo)  # ... but not those it has not started
         todo_here = [(v, s) for v, s in todo if not background.claims(("run", v, s))]
     else:
         todo_here = todo
@@ -554,10 +555,13 @@ def job_path(out: Path, key: tuple[str, ...]) -> Path:
 def stage_evaluate(preset: Preset, out: Path, force: bool, progress: bool,
                    background: Background | None = None) -> None:
     """Every evaluation job not yet saved (every one with ``force``), spread over ``run.workers`` processes; each job
-    saved when complete; then waits for the jobs that ``background`` claims (:func:`queue_background`). Without
+    saved when complete, with those that ``background`` (:func:`queue_background`) has not started; then waits for
+    the ones it has. Without
     d3rlpy no offline-RL job runs: those saved before are kept, with ``force`` too."""
     jobs = runnable_jobs(preset, out)
     cannot_run = set(offline_methods(preset)) if offline_skipped(preset) is not None else set()
+    if background is not None:
+        background.take_back(jobs)  # not started there: spread over this stage's workers instead
     claimed = {k for k in jobs if background is not None and background.claims(k)}
     run_jobs(preset, out, {k: j for k, j in jobs.items() if k not in claimed and k[-1] not in cannot_run
                            and (force or not job_path(out, k).is_file())}, progress)

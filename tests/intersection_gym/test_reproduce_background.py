@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from concurrent.futures import Future
 from pathlib import Path
 
@@ -39,6 +40,19 @@ def test_items_run_in_order_in_another_process_at_lower_priority_and_raise_where
     assert not (tmp_path / "again").exists()
 
 
+def test_what_has_not_started_can_be_taken_back():
+    with Background() as background:
+        background.start("slow", time.sleep, 3.0)
+        for name in ("b", "c", "d"):
+            background.start(name, time.sleep, 0.0)
+        time.sleep(1.0)  # "slow" is running; the executor has handed the worker at most one more
+        taken = background.take_back(["slow", "b", "c", "d", "never queued"])
+        assert "slow" not in taken and {"c", "d"} <= set(taken) and "never queued" not in taken
+        assert background.claims("slow") and not any(background.claims(k) for k in taken)
+        background.wait(["slow", "b", "c", "d"])
+        assert background.summary()["items"] == 4 - len(taken)  # the ones taken back did not run there
+
+
 def test_a_disabled_background_claims_nothing_and_takes_nothing():
     background = Background(enabled=False)
     assert not background.enabled and not background.claims("anything")
@@ -50,11 +64,13 @@ def test_a_disabled_background_claims_nothing_and_takes_nothing():
 
 class DeferredBackground(Background):
     """Always enabled; runs each item here, and only when a stage waits for it: so a stage that did an item itself
-    (it found no artifact) is caught, since the item's artifact is then there before the item runs."""
+    (it found no artifact) is caught, since the item's artifact is then there before the item runs. The first
+    ``running`` items count as started (they cannot be taken back); the others can."""
 
-    def __init__(self, out: Path) -> None:
+    def __init__(self, out: Path, running: int) -> None:
         super().__init__(enabled=False)
         self.out = out
+        self.running = running
         self.started: list = []
         self.done_before_it_ran: list = []
         self._pending: dict = {}
@@ -66,7 +82,15 @@ class DeferredBackground(Background):
     def start(self, key, function, *args) -> None:
         self._pending[key] = (function, args)
         self._items[key] = Future()
+        if len(self.started) < self.running:
+            self._items[key].set_running_or_notify_cancel()
         self.started.append(key)
+
+    def take_back(self, keys):
+        taken = super().take_back(keys)
+        for key in taken:
+            del self._pending[key]
+        return taken
 
     def wait(self, keys) -> None:
         for key in keys:
@@ -81,14 +105,16 @@ class DeferredBackground(Background):
                 self._finished[key] = 0.0
 
 
+@pytest.mark.parametrize("running", [99, 1], ids=["all-started", "only-the-first-started"])
 def test_the_background_gets_the_work_that_waits_for_nothing_and_the_stages_do_not_do_it(quick_run, tmp_path,
-                                                                                         monkeypatch):
+                                                                                         monkeypatch, running):
+    """Each item is done once: by the background where it started there, else taken back by its stage."""
     out = tmp_path / "background"
     copy_pretraining_stages(quick_run, out)
     overrides = ["train.variants=['drl_gpt', 'mlp']", "train.steps=400", "train.eval_every=200",
                  "train.checkpoint_every=200", "train.eval_episodes=1", "evaluate.episodes=1",
                  "evaluate.baselines=['rbs', 'expert']", "transfer.episodes=0", "run.workers=1"]
-    background = DeferredBackground(out)
+    background = DeferredBackground(out, running)
     monkeypatch.setattr(pipeline, "Background", lambda enabled: background)
     saved: list[tuple] = []
     save_job = pipeline.save_job
@@ -98,7 +124,9 @@ def test_the_background_gets_the_work_that_waits_for_nothing_and_the_stages_do_n
     baseline_jobs = {("eval", split, method) for split in ("trs", "tes") for method in ("rbs", "expert")}
     assert set(background.started) == {("run", "mlp", 0), *baseline_jobs}
     assert background.started[0] == ("run", "mlp", 0)  # the long items first
-    assert background.done_before_it_ran == [] and not background._pending  # the stages left them all to it
+    assert background.done_before_it_ran == [] and not background._pending  # no item done twice, none left
+    ran_there = set(background._finished)
+    assert ran_there == (set(background.started) if running > 1 else {("run", "mlp", 0)})
     assert sorted(saved) == sorted(set(saved))  # every evaluation saved once ...
     assert set(saved) == set(pipeline.runnable_jobs(load_preset("quick", overrides), out))  # ... and every one
     assert (out / "runs" / "mlp_seed0" / "result.json").is_file()
