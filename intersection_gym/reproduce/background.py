@@ -3,8 +3,9 @@
 The stages of :mod:`.pipeline` run one after the other, and some use one core of several: the demonstrations, and
 the pretraining (one process, two with the vehicle-attention ablation, whose second finishes first). Other work
 depends on nothing but the preset: the baselines' evaluations, the DQN runs of variants that start from no
-pretrained network. :class:`Background` runs such work in a process of its own from the start, under ``nice``
-(:data:`NICENESS`), so the stages keep the cores they use and it takes what they leave idle. The stage that would
+pretrained network. :class:`Background` runs such work in a process of its own from the start, at the lowest CPU
+priority there is (Linux's ``SCHED_IDLE``: it runs only on a core that nothing else wants; elsewhere ``nice``
+:data:`NICENESS`), so the stages keep the cores they use and it takes what they leave idle. The stage that would
 have done an item first takes back what the background has not started (:meth:`Background.take_back`: it spreads
 those over its own worker processes, where one low-priority process would finish them alone while the other cores
 idle), then leaves the rest alone and waits for it (:meth:`Background.wait`).
@@ -23,7 +24,7 @@ from collections.abc import Callable, Hashable, Iterable
 from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any
 
-NICENESS = 10  # CFS weight ~1/10 of a normal process: beside a busy stage process it gets about a tenth of a core
+NICENESS = 19  # where SCHED_IDLE is not available: CFS weight 15 against a normal process's 1024
 
 
 class Background:
@@ -93,5 +94,8 @@ class Background:
 def _lower_priority() -> None:
     import torch
 
-    os.nice(NICENESS)
+    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_IDLE"):
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    else:
+        os.nice(NICENESS)
     torch.set_num_threads(1)  # one core, as every worker process of the reproduction

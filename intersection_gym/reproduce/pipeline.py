@@ -58,6 +58,9 @@ from intersection_gym.reproduce.training import (
 from intersection_gym.scenario_seeds import DAGGER_FIRST_SEED, DAGGER_NO_ATTENTION_OFFSET, SELECTION_SEEDS, first_seeds
 
 CLONED = {"bc": "gpt", "bc_no_attention": "gpt_no_attention"}  # cloned-policy method -> checkpoint folder
+# Seeds per background evaluation item: when the evaluate stage begins it takes back the parts not started, so what
+# the low-priority process still has to finish alone is at most a part or two, not a whole 1,000-episode job.
+BACKGROUND_PART = 100
 OFFLINE_PREFIX = "offline_"  # + <algorithm>_seed<k>: an offline-RL policy evaluated as a method
 
 
@@ -143,8 +146,33 @@ def queue_background(preset: Preset, out: Path, force: bool, background: Backgro
                 background.start(("run", variant, seed), train_run, preset, runs_dir, out / pretrained_folder(variant),
                                  variant, seed)
     for key, job in runnable_jobs(preset, out).items():
-        if job.spec.kind == "baseline" and (force or not job_path(out, key).is_file()):
-            background.start(key, evaluate_and_save, out, key, job)
+        if not in_parts(job, background):
+            continue
+        if force:
+            shutil.rmtree(out.joinpath(*key), ignore_errors=True)
+        elif job_path(out, key).is_file():
+            continue
+        for part_key, part in job_parts(key, job).items():
+            if not job_path(out, part_key).is_file():  # (parts saved by an interrupted run count)
+                background.start(part_key, evaluate_and_save, out, part_key, part)
+
+
+def in_parts(job: EvaluationJob, background: Background | None) -> bool:
+    """Whether ``job`` is evaluated in parts, starting in ``background``: a baseline's, with a background."""
+    return background is not None and background.enabled and job.spec.kind == "baseline"
+
+
+def job_parts(key: tuple[str, ...], job: EvaluationJob) -> dict[tuple[str, ...], EvaluationJob]:
+    """``job`` cut into consecutive parts of :data:`BACKGROUND_PART` seeds, keyed ``(*key, "part<first index>")``
+    (saved at :func:`job_path` of that key: in a folder named after the job, until :func:`merge_parts`)."""
+    return {(*key, f"part{i}"): EvaluationJob(job.spec, job.config, job.seeds[i:i + BACKGROUND_PART])
+            for i in range(0, len(job.seeds), BACKGROUND_PART)}
+
+
+def merge_parts(out: Path, key: tuple[str, ...], job: EvaluationJob) -> None:
+    """Save ``job`` from its saved parts (records in seed order, as a whole job's), then remove the parts."""
+    save_job(out, key, job, [r for part_key in job_parts(key, job) for r in load_job(out, part_key)])
+    shutil.rmtree(out.joinpath(*key))
 
 
 def stage_demos(preset: Preset, out: Path, force: bool, progress: bool) -> Path:
@@ -560,13 +588,26 @@ def stage_evaluate(preset: Preset, out: Path, force: bool, progress: bool,
     d3rlpy no offline-RL job runs: those saved before are kept, with ``force`` too."""
     jobs = runnable_jobs(preset, out)
     cannot_run = set(offline_methods(preset)) if offline_skipped(preset) is not None else set()
-    if background is not None:
-        background.take_back(jobs)  # not started there: spread over this stage's workers instead
-    claimed = {k for k in jobs if background is not None and background.claims(k)}
-    run_jobs(preset, out, {k: j for k, j in jobs.items() if k not in claimed and k[-1] not in cannot_run
-                           and (force or not job_path(out, k).is_file())}, progress)
-    if background is not None:
-        background.wait(jobs)
+    todo: dict[tuple[str, ...], EvaluationJob] = {}
+    parted = {}  # the jobs that started in the background, in parts: the parts not started there are done here
+    for key, job in jobs.items():
+        if key[-1] in cannot_run or (not force and job_path(out, key).is_file()):
+            continue
+        if in_parts(job, background):
+            parts = job_parts(key, job)
+            background.take_back(parts)
+            todo.update({k: part for k, part in parts.items()
+                         if not background.claims(k) and not job_path(out, k).is_file()})
+            parted[key] = job
+        else:
+            todo[key] = job
+    run_jobs(preset, out, todo, progress)
+    for key in todo:  # parts left by an interrupted run with a background, of a job now done whole
+        if key in jobs:
+            shutil.rmtree(out.joinpath(*key), ignore_errors=True)
+    for key, job in parted.items():
+        background.wait(job_parts(key, job))
+        merge_parts(out, key, job)
 
 
 def run_jobs(preset: Preset, out: Path, jobs: Mapping[tuple[str, ...], EvaluationJob], progress: bool,

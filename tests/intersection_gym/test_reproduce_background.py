@@ -17,26 +17,30 @@ from intersection_gym.reproduce.background import NICENESS, Background
 from tests.intersection_gym.conftest import copy_pretraining_stages
 
 
-def write_niceness_and_pid(path: Path) -> None:
-    """A background item: records the process it ran in and that process's niceness."""
-    path.write_text(json.dumps({"pid": os.getpid(), "nice": os.nice(0)}))
+def write_priority_and_pid(path: Path) -> None:
+    """A background item: records the process it ran in, that process's scheduling policy and niceness."""
+    policy = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else None
+    path.write_text(json.dumps({"pid": os.getpid(), "policy": policy, "nice": os.nice(0)}))
 
 
 def test_items_run_in_order_in_another_process_at_lower_priority_and_raise_where_waited_for(tmp_path):
     with Background() as background:
         for name in ("a", "b"):
-            background.start(name, write_niceness_and_pid, tmp_path / name)
+            background.start(name, write_priority_and_pid, tmp_path / name)
         background.start("bad", int, "not a number")
         assert background.claims("a") and background.claims("bad") and not background.claims("c")
         with pytest.raises(ValueError, match="already queued"):
-            background.start("a", write_niceness_and_pid, tmp_path / "again")
+            background.start("a", write_priority_and_pid, tmp_path / "again")
         background.wait(["a", "b", "c"])  # "c" was never queued: nothing to wait for
         with pytest.raises(ValueError, match="invalid literal"):
             background.wait(["bad"])
         assert background.summary()["items"] == 3
     first, second = (json.loads((tmp_path / name).read_text()) for name in ("a", "b"))
     assert first["pid"] == second["pid"] != os.getpid()  # one worker process, not this one
-    assert first["nice"] == min(os.nice(0) + NICENESS, 19)  # (19: the lowest priority there is)
+    if hasattr(os, "SCHED_IDLE"):  # Linux: runs only where nothing else wants the core
+        assert first["policy"] == os.SCHED_IDLE and first["nice"] == os.nice(0)
+    else:
+        assert first["nice"] == min(os.nice(0) + NICENESS, 19)
     assert not (tmp_path / "again").exists()
 
 
@@ -108,11 +112,13 @@ class DeferredBackground(Background):
 @pytest.mark.parametrize("running", [99, 1], ids=["all-started", "only-the-first-started"])
 def test_the_background_gets_the_work_that_waits_for_nothing_and_the_stages_do_not_do_it(quick_run, tmp_path,
                                                                                          monkeypatch, running):
-    """Each item is done once: by the background where it started there, else taken back by its stage."""
+    """Each item is done once: by the background where it started there, else taken back by its stage; the
+    baselines' jobs in parts (one seed each here), merged in seed order."""
     out = tmp_path / "background"
     copy_pretraining_stages(quick_run, out)
+    monkeypatch.setattr(pipeline, "BACKGROUND_PART", 1)
     overrides = ["train.variants=['drl_gpt', 'mlp']", "train.steps=400", "train.eval_every=200",
-                 "train.checkpoint_every=200", "train.eval_episodes=1", "evaluate.episodes=1",
+                 "train.checkpoint_every=200", "train.eval_episodes=1", "evaluate.episodes=2",
                  "evaluate.baselines=['rbs', 'expert']", "transfer.episodes=0", "run.workers=1"]
     background = DeferredBackground(out, running)
     monkeypatch.setattr(pipeline, "Background", lambda enabled: background)
@@ -122,13 +128,18 @@ def test_the_background_gets_the_work_that_waits_for_nothing_and_the_stages_do_n
                         save_job(out, key, job, records))
     reproduce(load_preset("quick", overrides), out, progress=False)
     baseline_jobs = {("eval", split, method) for split in ("trs", "tes") for method in ("rbs", "expert")}
-    assert set(background.started) == {("run", "mlp", 0), *baseline_jobs}
+    parts = {(*key, f"part{i}") for key in baseline_jobs for i in (0, 1)}
+    assert set(background.started) == {("run", "mlp", 0), *parts}
     assert background.started[0] == ("run", "mlp", 0)  # the long items first
     assert background.done_before_it_ran == [] and not background._pending  # no item done twice, none left
     ran_there = set(background._finished)
     assert ran_there == (set(background.started) if running > 1 else {("run", "mlp", 0)})
-    assert sorted(saved) == sorted(set(saved))  # every evaluation saved once ...
-    assert set(saved) == set(pipeline.runnable_jobs(load_preset("quick", overrides), out))  # ... and every one
+    jobs = pipeline.runnable_jobs(load_preset("quick", overrides), out)
+    assert sorted(saved) == sorted(set(saved))  # every evaluation and part saved once ...
+    assert set(saved) == {*jobs, *parts}  # ... and every one
+    for key in baseline_jobs:  # merged in seed order, the parts removed
+        assert [r["seed"] for r in pipeline.load_job(out, key)] == list(jobs[key].seeds)
+        assert not out.joinpath(*key).exists()
     assert (out / "runs" / "mlp_seed0" / "result.json").is_file()
     assert json.loads((out / "timings.json").read_text())["background"] == 0.0
 
