@@ -15,9 +15,10 @@ Stages, each reused by a later run with the same ``--out`` unless ``--force``:
    ``transfer/<setting>/<method>.json``: trained agents under other env settings (highway-env, denser traffic).
 5. ``report/``: tables, CSV/JSON, figures and a clip, rebuilt from the artifacts above on every run.
 
-With ``run.workers >= 2`` the work that depends on nothing but the preset (the baselines' evaluations, the DQN runs
-of ``mlp``) starts at once in a low-priority process beside the stages (:mod:`.background`), which takes the cores
-that the one-process stages (demonstrations, pretraining) leave idle; the stages that would have done it wait for it.
+With ``run.workers >= 2`` and a spare core (:func:`background_wanted`) the work that depends on nothing but the
+preset (the baselines' evaluations, the DQN runs of ``mlp``) starts at once in a low-priority process beside the
+stages (:mod:`.background`); the stages that would have done it take back what it has not started and wait for the
+rest.
 
 Every artifact is written under a temporary name and renamed when complete (:mod:`intersection_gym.atomic_files`),
 so an interrupted run leaves nothing that a later run trusts half-written. ``preset.json`` records the preset an
@@ -101,7 +102,7 @@ def reproduce(preset: Preset, out: Path | str, *, force: bool = False, progress:
 
     runs = [out / "runs" / run_name(v, s) / "result.json" for v in preset.train.variants for s in preset.run.seeds]
     jobs_done = all(job_path(out, key).is_file() for key in runnable_jobs(preset, out))
-    with Background(enabled=preset.run.workers >= 2) as background:
+    with Background(enabled=background_wanted(preset)) as background:
         queue_background(preset, out, force, background)
         demos = timed("demos", (out / "demos").exists(), stage_demos, preset, out, force, progress)
         timed("pretrain", all((out / folder).exists() for folder, _ in cloned_methods(preset).values()),
@@ -122,6 +123,15 @@ def reproduce(preset: Preset, out: Path | str, *, force: bool = False, progress:
     from intersection_gym.reproduce.report import write_report
 
     return timed("report", False, write_report, preset, out, command)
+
+
+def background_wanted(preset: Preset) -> bool:
+    """Whether a run gets the background process (:mod:`.background`): with ``run.workers >= 2`` and a core more
+    than the stages' ``run.workers`` (this process's CPU affinity). Without a spare core it does not pay: on the 2-core
+    VM of docs/benchmarks.md its work on the core a one-process stage left idle slowed that stage by more than it
+    saved (the two cores do not give twice one core's throughput)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return preset.run.workers >= 2 and cores > preset.run.workers
 
 
 def queue_background(preset: Preset, out: Path, force: bool, background: Background) -> None:

@@ -144,6 +144,11 @@ def test_the_background_gets_the_work_that_waits_for_nothing_and_the_stages_do_n
     assert json.loads((out / "timings.json").read_text())["background"] == 0.0
 
 
-def test_the_quick_preset_used_a_background_process(quick_run):
-    """quick_run ran at the preset's run.workers = 2: the background evaluated its baselines and trained its MLP."""
-    assert json.loads((quick_run / "timings.json").read_text())["background"] > 0.0
+def test_a_run_gets_the_background_only_with_two_workers_and_a_spare_core(quick_run, monkeypatch):
+    """On the 2-core machine of the benchmarks the background slowed the stages it shared the cores with; it runs
+    where there is a core beyond run.workers. quick_run ran on this machine at the preset's run.workers = 2."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert ("background" in json.loads((quick_run / "timings.json").read_text())) == (cores > 2)
+    for n_cores, workers, wanted in ((2, 2, False), (3, 2, True), (16, 1, False), (16, 8, True), (8, 8, False)):
+        monkeypatch.setattr(os, "sched_getaffinity", lambda pid, n=n_cores: set(range(n)), raising=False)
+        assert pipeline.background_wanted(load_preset("quick", [f"run.workers={workers}"])) is wanted
