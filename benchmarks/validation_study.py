@@ -165,6 +165,7 @@ def clone(args: argparse.Namespace) -> None:
 def select(args: argparse.Namespace) -> None:
     import json
 
+    from intersection_gym.atomic_files import write_json
     from intersection_gym.evaluation import method_config, rate_interval
     from intersection_gym.parallel_evaluation import DecisionMakerSpec, EvaluationJob, evaluate_jobs
     from intersection_gym.reproduce.preset import load_preset
@@ -201,7 +202,7 @@ def select(args: argparse.Namespace) -> None:
         against = "" if name == "clone" else (f"; vs the clone, paired: success {paired(got, clone, 'success')}, "
                                               f"collisions {paired(got, clone, 'collision')}")
         print(f"{name}: {line}{against}")
-    (run / "selection_outcomes.json").write_text(json.dumps({"seeds": [seeds[0], seeds[-1]], **outcomes}))
+    write_json(run / "selection_outcomes.json", {"seeds": [seeds[0], seeds[-1]], **outcomes})  # staged, renamed
 
 
 def refit(args: argparse.Namespace) -> None:

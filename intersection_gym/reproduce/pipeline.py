@@ -137,7 +137,8 @@ def background_wanted(preset: Preset) -> bool:
 def queue_background(preset: Preset, out: Path, force: bool, background: Background) -> None:
     """Give ``background`` (when enabled) what depends on nothing but the preset and is not done yet (all of it with
     ``force``): first the DQN runs of variants that start from no pretrained network (:func:`needs_pretraining`),
-    then the baselines' evaluation jobs. :func:`stage_train` and :func:`stage_evaluate` leave these to it."""
+    then the baselines' evaluation jobs, in parts (:func:`job_parts`). :func:`stage_train` and :func:`stage_evaluate`
+    take back what it has not started and leave the rest to it."""
     if not background.enabled:
         return
     runs_dir = out / "runs"
