@@ -32,7 +32,7 @@ class Background:
     lower priority. A context manager: leaving it cancels what has not started and waits for what has.
 
     :param enabled: ``False``: no process, :meth:`claims` is always false and the stages do every item themselves
-        (a run with one worker stays serial).
+        (the pipeline's choice without a spare core, :func:`~.pipeline.background_wanted`).
     """
 
     def __init__(self, enabled: bool = True) -> None:
