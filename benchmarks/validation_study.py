@@ -5,8 +5,11 @@
     python benchmarks/validation_study.py clone DEMONSTRATOR OUT [section.key=value ...] [--episodes 1000] [--epochs 6]
                                                 [--preset P] [--val-episodes 200]
     python benchmarks/validation_study.py select RUN_FOLDER CLONE [--preset P] [--methods NAME ...] [--episodes 500]
+    python benchmarks/validation_study.py clones GPT_CHECKPOINT [GPT_CHECKPOINT ...] [--preset P] [--methods NAME ...]
+                                                [--episodes 500] [--workers 2] [--out FILE.json]
     python benchmarks/validation_study.py refit GPT_CHECKPOINT OUT [--epochs 100] [--d-model 64] [--rollouts 0]
                                                 [--rollout-seed 101500] [--keep all|hard] [--action-weights 1,1,1]
+                                                [--preset P]
     python benchmarks/validation_study.py prior GPT_CHECKPOINT [GPT_CHECKPOINT ...] [--episodes 200]
     python benchmarks/validation_study.py baseline {rbs,fls,dijkstra,expert} [--episodes 200]
     python benchmarks/validation_study.py collisions MODEL.zip [MODEL.zip ...] [--episodes 300] [--seeds FILE]
@@ -33,8 +36,12 @@ first ``--episodes`` selection seeds (SELECTION_SEEDS, as the reproduction's mod
 and each policy against the clone paired on the same episodes. The outcomes are saved in
 ``RUN_FOLDER/selection_outcomes.json``.
 
-``refit``: behaviour cloning of a new GPT (the checkpoint's architecture, ``--d-model`` wide) on the data the
-checkpoint was cloned on (its demonstrations' training split plus its DAgger episodes), for other training lengths
+``clones``: pretrained GPTs' greedy policies (no DQN) and ``--methods`` on the first ``--episodes`` selection seeds
+of ``--preset``'s env, each against the first checkpoint paired on the same episodes; ``--out`` saves the outcomes.
+
+``refit``: behaviour cloning of a new GPT (the checkpoint's architecture, ``--d-model`` wide; ``--preset``'s batch
+size and learning rate, default ``paper``'s) on the data the checkpoint was cloned on (its demonstrations'
+training split plus its DAgger episodes), for other training lengths
 and widths without redoing the DAgger rounds; prints accuracies every 5 epochs and saves the clone to ``OUT``.
 ``--rollouts N`` first adds one more DAgger round: the checkpoint's own clone drives N fresh TRS episodes (seeds
 from ``--rollout-seed``, default 101,500, after the reproduction's rounds), RBS labels them (they join the
@@ -162,11 +169,62 @@ def clone(args: argparse.Namespace) -> None:
           f"by route {sorted(outcomes.items())}")
 
 
+def paired_difference(a: list[str], b: list[str], outcome: str) -> str:
+    """The rate of ``outcome`` in ``a`` minus that in ``b`` (same episodes), in points, with its 95% interval
+    (normal approximation of the paired differences)."""
+    d = np.array([(x == outcome) - (y == outcome) for x, y in zip(a, b)], dtype=float)
+    half = 1.96 * d.std(ddof=1) / np.sqrt(len(d))
+    return f"{100 * d.mean():+.1f} [{100 * (d.mean() - half):+.1f}, {100 * (d.mean() + half):+.1f}]"
+
+
+def print_paired(outcomes: dict[str, list[str]], reference: str, seeds: tuple[int, ...]) -> None:
+    """Each policy's rates with Wilson 95% intervals, and its differences from ``reference``'s, paired."""
+    from intersection_gym.evaluation import rate_interval
+
+    print(f"{len(seeds)} selection episodes (seeds {seeds[0]}..{seeds[-1]})")
+    for name, got in outcomes.items():
+        n = len(got)
+        rates = {k: (sum(o == k for o in got), rate_interval(sum(o == k for o in got), n))
+                 for k in ("success", "collision", "timeout")}
+        line = "; ".join(f"{k} {100 * c / n:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]"
+                         for k, (c, (lo, hi)) in rates.items())
+        ref = outcomes[reference]
+        against = "" if name == reference else (
+            f"; vs {reference}, paired: success {paired_difference(got, ref, 'success')}, "
+            f"collisions {paired_difference(got, ref, 'collision')}")
+        print(f"{name}: {line}{against}")
+
+
+def clones(args: argparse.Namespace) -> None:
+    from intersection_gym.atomic_files import write_json
+    from intersection_gym.evaluation import method_config
+    from intersection_gym.parallel_evaluation import DecisionMakerSpec, EvaluationJob, evaluate_jobs
+    from intersection_gym.reproduce.preset import load_preset
+    from intersection_gym.scenario_seeds import SELECTION_SEEDS
+    from sb3_gpt import read_checkpoint_config
+
+    preset = load_preset(args.preset)
+    seeds = tuple(range(SELECTION_SEEDS.start, SELECTION_SEEDS.start + args.episodes))
+    jobs = {}
+    for path in args.checkpoints:
+        k = read_checkpoint_config(path)["gpt_config"].context_length
+        agent = preset.env_config(observation={"history_length": k}).to_dict()
+        jobs[path] = EvaluationJob(DecisionMakerSpec("cloned", path=str(Path(path).absolute())), agent, seeds)
+    for name in args.methods:
+        jobs[name] = EvaluationJob(DecisionMakerSpec("baseline", name=name),
+                                   method_config(name, preset.env_config()).to_dict(), seeds)
+    outcomes = {name: [r["outcome"] for r in records]
+                for name, records in evaluate_jobs(jobs, workers=args.workers, progress=False).items()}
+    print_paired(outcomes, args.checkpoints[0], seeds)
+    if args.out:
+        write_json(Path(args.out), {"seeds": [seeds[0], seeds[-1]], **outcomes})  # staged, renamed
+
+
 def select(args: argparse.Namespace) -> None:
     import json
 
     from intersection_gym.atomic_files import write_json
-    from intersection_gym.evaluation import method_config, rate_interval
+    from intersection_gym.evaluation import method_config
     from intersection_gym.parallel_evaluation import DecisionMakerSpec, EvaluationJob, evaluate_jobs
     from intersection_gym.reproduce.preset import load_preset
     from intersection_gym.reproduce.training import history_length
@@ -185,23 +243,7 @@ def select(args: argparse.Namespace) -> None:
                                    method_config(name, preset.env_config()).to_dict(), seeds)
     outcomes = {name: [r["outcome"] for r in records]
                 for name, records in evaluate_jobs(jobs, workers=2, progress=False).items()}
-
-    def paired(a: list[str], b: list[str], outcome: str) -> str:
-        d = np.array([(x == outcome) - (y == outcome) for x, y in zip(a, b)], dtype=float)
-        half = 1.96 * d.std(ddof=1) / np.sqrt(len(d))
-        return f"{100 * d.mean():+.1f} [{100 * (d.mean() - half):+.1f}, {100 * (d.mean() + half):+.1f}]"
-
-    print(f"{args.episodes} selection episodes (seeds {seeds[0]}..{seeds[-1]})")
-    for name, got in outcomes.items():
-        n = len(got)
-        rates = {k: (sum(o == k for o in got), rate_interval(sum(o == k for o in got), n))
-                 for k in ("success", "collision", "timeout")}
-        line = "; ".join(f"{k} {100 * c / n:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]"
-                         for k, (c, (lo, hi)) in rates.items())
-        clone = outcomes["clone"]
-        against = "" if name == "clone" else (f"; vs the clone, paired: success {paired(got, clone, 'success')}, "
-                                              f"collisions {paired(got, clone, 'collision')}")
-        print(f"{name}: {line}{against}")
+    print_paired(outcomes, "clone", seeds)
     write_json(run / "selection_outcomes.json", {"seeds": [seeds[0], seeds[-1]], **outcomes})  # staged, renamed
 
 
@@ -219,9 +261,12 @@ def refit(args: argparse.Namespace) -> None:
 
     if args.keep == "hard" and not args.rollouts:
         raise SystemExit("--keep hard picks among the extra round's episodes: give --rollouts N too")
+    if args.rollouts and args.preset != "paper":
+        raise SystemExit(f"--rollouts labels with RBS on the paper preset's env; got --preset {args.preset!r}")
     torch.set_num_threads(1)  # as the reproduction pretrains
     source = read_checkpoint_config(args.checkpoint)
-    metadata, paper = source["metadata"], load_preset("paper").pretrain
+    preset = load_preset(args.preset)
+    metadata, settings = source["metadata"], preset.pretrain
     demos, dagger = checkpoint_datasets(args.checkpoint)  # stored relative to the run folder
     episodes = load_split(demos, "train")
     if dagger is not None:
@@ -232,7 +277,7 @@ def refit(args: argparse.Namespace) -> None:
     config = dataclasses.replace(source["gpt_config"], d_model=args.d_model)
     started = time.perf_counter()
     weights = [float(w) for w in args.action_weights.split(",")] if args.action_weights else None
-    model, history = pretrain(episodes, config, epochs=args.epochs, batch_size=paper.batch_size, lr=paper.lr,
+    model, history = pretrain(episodes, config, epochs=args.epochs, batch_size=settings.batch_size, lr=settings.lr,
                               val_episodes=load_split(demos, "test"), seed=0, action_weights=weights,
                               progress=False)
     print(f"{len(episodes)} episodes, d_model {args.d_model}, {args.epochs} epochs: "
@@ -240,7 +285,7 @@ def refit(args: argparse.Namespace) -> None:
     for h in history[::5] + ([history[-1]] if (len(history) - 1) % 5 else []):
         print(f"epoch {h['epoch']:.0f}: training accuracy {h['train_accuracy']:.3f}, "
               f"validation accuracy {h['val_accuracy']:.3f}")
-    env_config = load_preset("paper").env_config()
+    env_config = preset.env_config(observation={"history_length": config.context_length})
     parent = Path(args.out).absolute().parent  # the refit's metadata names the datasets relative to its own folder
     metadata = {**metadata, "dataset": os.path.relpath(demos, parent),
                 "dagger_dataset": os.path.relpath(dagger, parent) if dagger else None}
@@ -426,6 +471,13 @@ def main() -> None:
     p.add_argument("--preset", default="paper")
     p.add_argument("--methods", nargs="*", default=[], choices=NAMES)
     p.add_argument("--episodes", type=int, default=500)
+    p = commands.add_parser("clones")
+    p.add_argument("checkpoints", nargs="+")
+    p.add_argument("--preset", default="paper")
+    p.add_argument("--methods", nargs="*", default=[], choices=NAMES)
+    p.add_argument("--episodes", type=int, default=500)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", default=None)
     p = commands.add_parser("refit")
     p.add_argument("checkpoint")
     p.add_argument("out")
@@ -435,6 +487,7 @@ def main() -> None:
     p.add_argument("--rollout-seed", type=int, default=101_500)
     p.add_argument("--keep", choices=["all", "hard"], default="all")
     p.add_argument("--action-weights", default=None)
+    p.add_argument("--preset", default="paper", help="its pretraining settings (batch size, learning rate) and env")
     p = commands.add_parser("prior")
     p.add_argument("checkpoints", nargs="+")
     p.add_argument("--episodes", type=int, default=200)
@@ -448,8 +501,8 @@ def main() -> None:
     p = commands.add_parser("commit")
     p.add_argument("offsets", nargs="+", type=int)
     args = parser.parse_args()
-    {"train": train, "clone": clone, "select": select, "refit": refit, "prior": prior, "baseline": baseline,
-     "collisions": collisions, "commit": commit}[args.command](args)
+    {"train": train, "clone": clone, "select": select, "clones": clones, "refit": refit, "prior": prior,
+     "baseline": baseline, "collisions": collisions, "commit": commit}[args.command](args)
 
 
 if __name__ == "__main__":
