@@ -3,7 +3,7 @@ replay sampling and gradient steps together) for SB3's MlpPolicy and for GPTQPol
 histories, and the replay memory per transition of each observation shape.
 
     python benchmarks/training_throughput.py [--steps 2000] [--rounds 3] [--threads 1] [--cases mlp,d64k1] [--compile]
-        [--baseline DIR]
+        [--baseline DIR] [--batch-size 32]
 
 Histories (K > 1) train with :class:`sb3_gpt.HistoryReplayBuffer` (one step stored per observation) unless the case
 says "SB3 ReplayBuffer". Each round runs every case once (a fresh model and env each time, as libsumo runs one
@@ -47,6 +47,9 @@ CASES = {  # key: (name, policy, gpt_config overrides, history K, replay buffer 
     "d64k8priorfrozen": ("GPTQPolicy d64 K8, regularised toward a prior, frozen backbone", "GPTQPolicy",
                          {"d_model": 64}, 8, HistoryReplayBuffer, DQfD,
                          {"prior_temperature": 0.3, "freeze_backbone": True}),
+    "d64k8priorfrozennocache": ("GPTQPolicy d64 K8, regularised toward a prior, frozen backbone, no feature cache",
+                                "GPTQPolicy", {"d_model": 64}, 8, HistoryReplayBuffer, DQfD,
+                                {"prior_temperature": 0.3, "freeze_backbone": True, "cache_features": False}),
 }
 DEFAULT_CASES = "mlp,d64k1,d32k1,d64k4,d64k8,d64k16"
 
@@ -68,7 +71,7 @@ def memory_table(n: int, f: int) -> None:
         print(f"| {k} | {plain:,.0f} | {history:,.0f} | {plain * 1e5 / 1e6:,.0f} MB vs {history * 1e5 / 1e6:,.0f} MB |")
 
 
-def measure(key: str, variant: str | type, steps: int) -> tuple[float, float, float, int]:
+def measure(key: str, variant: str | type, steps: int, batch_size: int = 32) -> tuple[float, float, float, int]:
     """Train one case: ``(env steps/s, warm-up seconds, replay bytes per transition, Q-network parameters)``.
 
     :param variant: ``"eager"``, ``"compiled"``, or the baseline's ``GPTQPolicy`` class
@@ -86,7 +89,7 @@ def measure(key: str, variant: str | type, steps: int) -> tuple[float, float, fl
         policy_kwargs["torch_compile"] = True
         torch._dynamo.reset()  # each case compiles afresh, as in a process of its own (the disk cache stays)
     started = time.perf_counter()
-    model = algorithm(policy, env, learning_starts=500, train_freq=4, batch_size=32, buffer_size=10_000, seed=0,
+    model = algorithm(policy, env, learning_starts=500, train_freq=4, batch_size=batch_size, buffer_size=10_000, seed=0,
                 policy_kwargs=policy_kwargs, replay_buffer_class=buffer_class)
     model.learn(600)  # warm up: fill past learning_starts, first gradient steps (and compilation)
     warm_up = time.perf_counter() - started
@@ -103,6 +106,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--batch-size", type=int, default=32, help="replay batch of every case (the presets': 128)")
     parser.add_argument("--cases", default=DEFAULT_CASES, help=f"comma-separated, of {', '.join(CASES)}")
     parser.add_argument("--compile", action="store_true", help="also run the GPTQPolicy cases compiled")
     parser.add_argument("--baseline", help="a directory with another version's sb3_gpt folder, run alongside")
@@ -122,7 +126,8 @@ def main() -> None:
     results: dict[tuple[str, str], list[tuple[float, float, float, int]]] = {run: [] for run in runs}
     for _ in range(args.rounds):
         for key, variant in runs:
-            results[key, variant].append(measure(key, baseline if variant == "baseline" else variant, args.steps))
+            results[key, variant].append(measure(key, baseline if variant == "baseline" else variant, args.steps,
+                                                 args.batch_size))
     mlp_rate = float(np.median([r[0] for r in results["mlp", "eager"]])) if ("mlp", "eager") in results else None
     for (key, variant), rows in results.items():
         rate = float(np.median([r[0] for r in rows]))

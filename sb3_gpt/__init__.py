@@ -10,6 +10,7 @@ from stable_baselines3 import DQN
 from sb3_gpt.checkpoint import CheckpointError, load_checkpoint, read_checkpoint_config, save_checkpoint
 from sb3_gpt.cloned_policy import ClonedPolicy
 from sb3_gpt.dqfd import DQfD
+from sb3_gpt.feature_cache import FeatureCache
 from sb3_gpt.history_buffer import HistoryReplayBuffer, NStepHistoryReplayBuffer, history_replay_kwargs
 from sb3_gpt.model import GPT, GPTBackbone, GPTConfig
 from sb3_gpt.onnx_export import check_onnx, export_onnx
@@ -23,6 +24,7 @@ __all__ = [
     "CheckpointError",
     "ClonedPolicy",
     "DQfD",
+    "FeatureCache",
     "GPTBackbone",
     "GPTConfig",
     "GPTFeaturesExtractor",

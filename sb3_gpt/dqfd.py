@@ -156,6 +156,9 @@ class DQfD(DQN):
         self._update_learning_rate(self.policy.optimizer)
         demo_batch = self.demo_batch_size or batch_size
         td_losses, margin_losses, cost_losses = [], [], []
+        # SB3 clips the policy's parameters, of which only the optimizer's get gradients: the same clipping, without
+        # walking every module (the target network, a frozen backbone) at every step
+        trained = [p for group in self.policy.optimizer.param_groups for p in group["params"]]
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             # For n-step replay, discount factor is gamma**n_steps (when no early termination)
@@ -203,7 +206,7 @@ class DQfD(DQN):
                 margin_losses.append(demo_loss.item())
             self.policy.optimizer.zero_grad()
             loss.backward()
-            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+            th.nn.utils.clip_grad_norm_(trained, self.max_grad_norm)
             self.policy.optimizer.step()
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")

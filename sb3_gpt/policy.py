@@ -22,6 +22,7 @@ from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 from torch import nn
 
 from sb3_gpt.checkpoint import CheckpointError, check_spaces, load_checkpoint, read_checkpoint_config
+from sb3_gpt.feature_cache import DEFAULT_CAPACITY, FeatureCache
 from sb3_gpt.model import GPTBackbone, GPTConfig
 from sb3_gpt.prior_q import PriorQNetwork, load_prior
 
@@ -39,12 +40,25 @@ class GPTFeaturesExtractor(BaseFeaturesExtractor):
         super().__init__(observation_space, features_dim=config.d_model)
         self.config = config
         self.backbone = GPTBackbone(config)
+        # set by GPTQPolicy for a frozen backbone; a plain attribute, so it is neither state nor a submodule
+        self.feature_cache: FeatureCache | None = None
+        self._backbone_parameters: list[nn.Parameter] | None = None
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         """
         :param observations: ``(B, N, F)`` or ``(B, K, N, F)``
-        :return: ``(B, d_model)``
+        :return: ``(B, d_model)``; from :attr:`feature_cache` when one is set and no gradient can reach the backbone
+            (gradients off, or none of its parameters requires one); equal up to float rounding
+            (:mod:`sb3_gpt.feature_cache`)
         """
+        if self.feature_cache is not None:
+            if self._backbone_parameters is None:  # the module tree is fixed once built: walk it once
+                self._backbone_parameters = list(self.backbone.parameters())
+            if not th.is_grad_enabled() or not any(p.requires_grad for p in self._backbone_parameters):
+                return self.feature_cache.features(self._backbone_parameters, observations, self._last_step_features)
+        return self._last_step_features(observations)
+
+    def _last_step_features(self, observations: th.Tensor) -> th.Tensor:
         return self.backbone(observations, last_only=True)[:, 0]
 
 
@@ -86,6 +100,11 @@ class GPTQPolicy(DQNPolicy):
     :param backbone_lr_scale: the backbone's learning rate is this times the algorithm's (the Q head's is 1x);
         re-applied at every optimizer step, so SB3's learning-rate schedule still drives both. Finite, ``>= 0``
     :param freeze_backbone: train the Q head only
+    :param cache_features: with ``freeze_backbone`` (and without ``torch_compile``), remember the backbone's features
+        by observation content, shared by the online and target networks (:class:`~sb3_gpt.feature_cache.FeatureCache`):
+        a replay batch then encodes only observations never seen, as ``predict`` encoded the rest when acting.
+        Equal to computing them up to float rounding; ignored for a trainable backbone
+    :param feature_cache_size: the most observations the cache keeps (default 262,144: 64 MB at ``d_model`` 64)
     :param q_init_scale: from a checkpoint, the Q head starts as ``q_init_scale * logits + q_init_offset``: the
         greedy action is the pretrained one for any ``q_init_scale > 0``, while the scale sets the initial action
         gaps and the offset the initial value level, in the units of the env's returns. Finite, ``> 0``
@@ -125,6 +144,8 @@ class GPTQPolicy(DQNPolicy):
         gpt_config: GPTConfig | dict[str, Any] | None = None,
         backbone_lr_scale: float = 1.0,
         freeze_backbone: bool = False,
+        cache_features: bool = True,
+        feature_cache_size: int = DEFAULT_CAPACITY,
         q_init_scale: float = 1.0,
         q_init_offset: float = 0.0,
         prior_temperature: float = 0.0,
@@ -167,6 +188,9 @@ class GPTQPolicy(DQNPolicy):
         self.gpt_config = config
         self.backbone_lr_scale = float(backbone_lr_scale)
         self.freeze_backbone = freeze_backbone
+        if not isinstance(feature_cache_size, int) or isinstance(feature_cache_size, bool) or feature_cache_size < 1:
+            raise ValueError(f"feature_cache_size must be a positive int, got {feature_cache_size!r}")
+        self.cache_features, self.feature_cache_size = bool(cache_features), feature_cache_size
         self.q_init_scale, self.q_init_offset = float(q_init_scale), float(q_init_offset)
         self.prior_temperature = float(prior_temperature)
         self.cost_threshold = None if cost_threshold is None else float(cost_threshold)
@@ -215,6 +239,10 @@ class GPTQPolicy(DQNPolicy):
         if self.torch_compile:  # in place: the parameter names (state dicts, checkpoints) stay the same
             self.q_net.compile()
             self.q_net_target.compile()
+        elif self.freeze_backbone and self.cache_features:  # one cache: the target holds the same frozen weights
+            cache = FeatureCache(self.feature_cache_size)
+            self.q_net.features_extractor.feature_cache = cache
+            self.q_net_target.features_extractor.feature_cache = cache
 
     def make_q_net(self) -> QNetwork:
         """SB3's ``QNetwork``, or with ``prior_temperature > 0`` a :class:`~sb3_gpt.prior_q.PriorQNetwork`."""
@@ -253,6 +281,8 @@ class GPTQPolicy(DQNPolicy):
             gpt_config=asdict(self.gpt_config),
             backbone_lr_scale=self.backbone_lr_scale,
             freeze_backbone=self.freeze_backbone,
+            cache_features=self.cache_features,
+            feature_cache_size=self.feature_cache_size,
             q_init_scale=self.q_init_scale,
             q_init_offset=self.q_init_offset,
             prior_temperature=self.prior_temperature,
