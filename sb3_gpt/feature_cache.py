@@ -46,7 +46,7 @@ class FeatureCache:
             raise ValueError(f"FeatureCache capacity must be a positive int, got {capacity!r}")
         self.capacity = capacity
         self._slots: dict[tuple[int, int], int] = {}
-        self._keys: list[tuple[int, int] | None] = []
+        self._keys: list[tuple[int, int]] = []  # the key in each slot
         self._store: th.Tensor | None = None
         self._next = 0  # the slot the next new entry takes (a ring once full)
         self._weights: list[th.Tensor] | None = None  # what the entries were computed with
